@@ -1,0 +1,75 @@
+"""Public surface of the weight-estimation cores (thesis chapter 6 and beyond).
+
+``estimate(samples_kg, rate_hz, method)`` turns the raw force of one chosen interval (one cow alone
+on the platform with all four legs; crossing time ``Tc = len(samples_kg) / rate_hz``) into a
+``WeightEstimate``. It never raises on bad input: empty, too short or mostly-NaN intervals come back
+with status ``"unweighable"``; a few NaNs are ignored.
+
+``ESTIMATORS`` maps each method name to a function ``(samples_kg, rate_hz) -> WeightEstimate``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from services.estimate._base import (
+    STATUS_LOW_CONFIDENCE,
+    STATUS_OK,
+    STATUS_OUT_OF_RANGE,
+    STATUS_UNWEIGHABLE,
+    STATUSES,
+    WeightEstimate,
+    unweighable,
+)
+from services.estimate.baselines import estimate_mean, estimate_median
+
+__all__ = [
+    "DEFAULT_METHOD",
+    "ESTIMATORS",
+    "STATUSES",
+    "STATUS_LOW_CONFIDENCE",
+    "STATUS_OK",
+    "STATUS_OUT_OF_RANGE",
+    "STATUS_UNWEIGHABLE",
+    "WeightEstimate",
+    "estimate",
+]
+
+Estimator = Callable[[np.ndarray, float], WeightEstimate]
+
+ESTIMATORS: dict[str, Estimator] = {
+    "mean": estimate_mean,
+    "median": estimate_median,
+}
+
+#: Method used when none is asked for (provisional until benchmarks/estimators.py has scored all).
+DEFAULT_METHOD: str = "mean"
+
+
+def estimate(
+    samples_kg: np.ndarray, rate_hz: float, method: str = DEFAULT_METHOD
+) -> WeightEstimate:
+    """Estimate a cow's body weight from the force of one alone-full interval.
+
+    Parameters
+    ----------
+    samples_kg : numpy.ndarray, shape (n,)
+        Raw force in kg of the chosen interval, uniformly sampled.
+    rate_hz : float
+        Sample rate in Hz (> 0).
+    method : str, optional
+        A key of ``ESTIMATORS``; defaults to ``DEFAULT_METHOD``.
+
+    Returns
+    -------
+    WeightEstimate
+        Never raises for bad data; an unknown ``method`` also returns an unweighable estimate whose
+        ``reason`` lists the known methods.
+
+    """
+    fn = ESTIMATORS.get(method)
+    if fn is None:
+        return unweighable(str(method), f"unknown method; known: {sorted(ESTIMATORS)}")
+    return fn(samples_kg, rate_hz)
