@@ -1,0 +1,170 @@
+"""Transient detector of thesis §5.1 / Fig. 5.4: magnitude of the first non-zero DFT bin.
+
+For every position of a sliding rectangular window of ``L`` samples the thesis takes the
+DFT (the ``X(k)`` equation of §5.1) of the *filtered* force signal and keeps
+``|X(k=1)|`` (the "first frequency" after zero).  A step of height ``h`` inside the
+window gives ``|X(1)| / L = h * |sin(pi p / L)| / (L |sin(pi / L)|)`` for a step ``p``
+samples from the window start, a smooth bump that peaks when the step sits in the
+middle of the window; a constant (the body weight) gives zero.  Local maxima of the curve
+are the transients (step on / step off of a pair of legs).
+
+Streaming form: the recursive sliding DFT
+``X_{n+1}(k) = exp(+2 pi i k / L) * (X_n(k) - x[n - L + 1] + x[n + 1])``, O(1) per
+sample.  Every ``resync_every`` samples (counted from the last reset, so independent of
+chunking) ``X`` is recomputed directly from the window, so rounding error of the
+recursion cannot accumulate.
+
+Output convention: ``d[n] = |X_n(1)| / L`` in kg (normalised so that it does not depend
+on ``L``) for the window that *ends* at sample ``n``; it describes the signal at
+``n - (L - 1) / 2``.  During warm-up (fewer than ``L`` samples since reset) the output is
+NaN: a partial window is not the thesis' window.
+
+Choice of ``L`` (thesis: "according to the signal length"; a live stream has no length):
+two transients closer than ``L`` merge into one bump, so ``L`` must be shorter than the
+shortest stage that has to be resolved, the alone-with-four-legs stage of at least
+``min_alone_s`` (§5.2 time boundary); and ``L`` must be long enough that gait force
+oscillation averages out.  The segmenter uses ``L = min_alone_s / 2`` by default (see
+``SegmenterParams.detector_window_s``), validated by ``benchmarks/segmentation.py``.
+
+The search ("where are the transients?") is :func:`find_transients`; whether an interval
+between transients is one whole cow is judged elsewhere (``crossings.WholeCowCost``).
+"""
+
+from __future__ import annotations
+
+import cmath
+import math
+from collections import deque
+
+import numpy as np
+from scipy.signal import find_peaks
+
+
+class SlidingDftMagnitude:
+    """Streaming ``|X_n(k)| / L`` over a sliding rectangular window (recursive sliding DFT).
+
+    Parameters
+    ----------
+    window : int
+        Window length ``L`` in samples, >= 2.
+    k : int, default 1
+        DFT bin, ``1 <= k < L`` (the thesis uses the first non-zero bin).
+    resync_every : int or None, default None
+        Recompute ``X`` directly every this many samples; ``None`` means ``L``
+        (amortised O(1) per sample).
+
+    Raises
+    ------
+    ValueError
+        If ``window``, ``k`` or ``resync_every`` is out of range.
+
+    """
+
+    def __init__(self, window: int, k: int = 1, resync_every: int | None = None) -> None:
+        if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 2:
+            raise ValueError(f"window must be an integer >= 2, got {window!r}")
+        if not isinstance(k, (int, np.integer)) or not 1 <= k < window:
+            raise ValueError(f"k must be an integer with 1 <= k < window={window}, got {k!r}")
+        if resync_every is None:
+            resync_every = int(window)
+        if not isinstance(resync_every, (int, np.integer)) or resync_every < 1:
+            raise ValueError(f"resync_every must be an integer >= 1, got {resync_every!r}")
+        self.window, self.k, self.resync_every = int(window), int(k), int(resync_every)
+        self._rot = cmath.exp(2j * math.pi * self.k / self.window)
+        # twiddles W^{k m}, m = 0..L-1, oldest sample first (definition of X(k), §5.1)
+        self._twiddle = np.exp(-2j * np.pi * self.k * np.arange(self.window) / self.window)
+        self.reset()
+
+    @property
+    def delay(self) -> int:
+        """Samples between the window end and its centre, ``(L - 1) // 2``."""
+        return (self.window - 1) // 2
+
+    def reset(self) -> None:
+        """Forget all past samples; the next ``L - 1`` outputs are NaN (warm-up)."""
+        self._buf: deque[float] = deque([0.0] * self.window, maxlen=self.window)
+        self._x = 0j
+        self._count = 0
+
+    def _direct(self) -> complex:
+        return complex(np.dot(np.fromiter(self._buf, float, self.window), self._twiddle))
+
+    def update(self, x_chunk: np.ndarray) -> np.ndarray:
+        """Feed samples, get the detector values.
+
+        Parameters
+        ----------
+        x_chunk : numpy.ndarray, shape (n,)
+            Input samples (kg), finite.
+
+        Returns
+        -------
+        numpy.ndarray, shape (n,), float64
+            ``|X(k)| / L`` for the window ending at each input sample; NaN in warm-up.
+
+        """
+        x = np.asarray(x_chunk, dtype=np.float64).ravel()
+        out = np.empty(x.size, dtype=np.float64)
+        buf, L, rot = self._buf, self.window, self._rot
+        X, count = self._x, self._count
+        for i, v in enumerate(x.tolist()):
+            old = buf[0]
+            buf.append(v)
+            X = rot * (X - old + v)
+            count += 1
+            if count % self.resync_every == 0:
+                X = self._direct()
+            out[i] = abs(X) / L if count >= L else math.nan
+        self._x, self._count = X, count
+        return out
+
+
+def find_transients(
+    detector: np.ndarray,
+    min_prominence: float,
+    min_distance: int = 1,
+    max_count: int | None = None,
+) -> np.ndarray:
+    """Local maxima of the detector curve that stand out by a prominence rule.
+
+    Parameters
+    ----------
+    detector : numpy.ndarray, shape (n,)
+        Detector curve (kg); NaN entries (warm-up, gaps) never hold a peak.
+    min_prominence : float
+        Minimum peak prominence in kg (scipy's definition: height above the higher of
+        the two minima that separate the peak from higher terrain), > 0.  Relative
+        thresholds are made by the caller (fraction of the load level).
+    min_distance : int, default 1
+        Minimum number of samples between peaks (>= 1).
+    max_count : int or None
+        Keep at most this many peaks, the most prominent ones (the thesis keeps the
+        two largest for a single crossing, six per section in a crowd).
+
+    Returns
+    -------
+    numpy.ndarray, shape (m,), int64
+        Indices into ``detector`` of the chosen peaks, ascending.
+
+    Raises
+    ------
+    ValueError
+        If ``min_prominence <= 0``, ``min_distance < 1`` or ``max_count < 1``.
+
+    """
+    if not min_prominence > 0:
+        raise ValueError(f"min_prominence must be > 0, got {min_prominence!r}")
+    if min_distance < 1:
+        raise ValueError(f"min_distance must be >= 1, got {min_distance!r}")
+    if max_count is not None and max_count < 1:
+        raise ValueError(f"max_count must be >= 1 or None, got {max_count!r}")
+    d = np.asarray(detector, dtype=np.float64)
+    if d.size < 3:
+        return np.zeros(0, dtype=np.int64)
+    # NaN becomes a deep valley: it separates peaks and is never one itself
+    d = np.where(np.isfinite(d), d, -1.0)
+    peaks, props = find_peaks(d, prominence=min_prominence, distance=min_distance)
+    if max_count is not None and peaks.size > max_count:
+        keep = np.argsort(-props["prominences"], kind="stable")[:max_count]
+        peaks = np.sort(peaks[keep])
+    return peaks.astype(np.int64)
