@@ -24,6 +24,7 @@ from services.estimate._base import (
     unweighable,
 )
 from services.estimate.baselines import estimate_mean, estimate_median
+from services.estimate.harmonic import estimate_harmonic
 
 __all__ = [
     "DEFAULT_METHOD",
@@ -42,6 +43,7 @@ Estimator = Callable[[np.ndarray, float], WeightEstimate]
 ESTIMATORS: dict[str, Estimator] = {
     "mean": estimate_mean,
     "median": estimate_median,
+    "harmonic": estimate_harmonic,
 }
 
 #: Method used when none is asked for (provisional until benchmarks/estimators.py has scored all).
