@@ -23,7 +23,13 @@ from services.estimate._base import (
     WeightEstimate,
     unweighable,
 )
-from services.estimate.baselines import estimate_mean, estimate_median
+from services.estimate.baselines import (
+    estimate_filby,
+    estimate_mean,
+    estimate_median,
+    estimate_peiper,
+    estimate_ren,
+)
 from services.estimate.harmonic import estimate_harmonic
 
 __all__ = [
@@ -43,6 +49,9 @@ Estimator = Callable[[np.ndarray, float], WeightEstimate]
 ESTIMATORS: dict[str, Estimator] = {
     "mean": estimate_mean,
     "median": estimate_median,
+    "filby": estimate_filby,
+    "ren": estimate_ren,
+    "peiper": estimate_peiper,
     "harmonic": estimate_harmonic,
 }
 
