@@ -30,6 +30,7 @@ from services.estimate.baselines import (
     estimate_peiper,
     estimate_ren,
 )
+from services.estimate.fuzzy import estimate_fuzzy
 from services.estimate.harmonic import estimate_harmonic
 
 __all__ = [
@@ -52,6 +53,7 @@ ESTIMATORS: dict[str, Estimator] = {
     "filby": estimate_filby,
     "ren": estimate_ren,
     "peiper": estimate_peiper,
+    "fuzzy": estimate_fuzzy,
     "harmonic": estimate_harmonic,
 }
 
