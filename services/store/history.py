@@ -140,15 +140,11 @@ class HistoryParams:
                 f"min_fraction={self.min_fraction!r}, max_fraction={self.max_fraction!r}"
             )
         if self.min_kg is not None and self.max_kg is not None and self.min_kg >= self.max_kg:
-            raise ValueError(
-                f"HistoryParams.min_kg ({self.min_kg!r}) must be < max_kg ({self.max_kg!r})"
-            )
+            raise ValueError(f"HistoryParams.min_kg ({self.min_kg!r}) must be < max_kg ({self.max_kg!r})")
         if self.init_passes < 1:
             raise ValueError(f"HistoryParams.init_passes must be >= 1, got {self.init_passes!r}")
         if self.em_iterations < 0:
-            raise ValueError(
-                f"HistoryParams.em_iterations must be >= 0, got {self.em_iterations!r}"
-            )
+            raise ValueError(f"HistoryParams.em_iterations must be >= 0, got {self.em_iterations!r}")
 
 
 @dataclass(frozen=True)
@@ -285,9 +281,7 @@ def _run_filter(
     return _FilterPass(m_prior, p_prior, m_post, p_post, log_lik)
 
 
-def _rts_smooth(
-    t_days: np.ndarray, fwd: _FilterPass, model: _Model
-) -> tuple[np.ndarray, np.ndarray]:
+def _rts_smooth(t_days: np.ndarray, fwd: _FilterPass, model: _Model) -> tuple[np.ndarray, np.ndarray]:
     """Rauch-Tung-Striebel smoother over the collapsed forward filter, shapes (n, d), (n, d, d).
 
     Smoothing the one forward pass (rather than fusing it with an independent backward filter)
@@ -418,9 +412,7 @@ def filter_history(
     # Scale from the plausible passes only: a herd of doubles must not set the scale.
     level = float(np.median(y[plausible]))
     obs_sd = params.obs_sd_kg if params.obs_sd_kg is not None else params.obs_sd_fraction * level
-    level_sd = (
-        params.level_sd_kg if params.level_sd_kg is not None else params.level_sd_fraction * level
-    )
+    level_sd = params.level_sd_kg if params.level_sd_kg is not None else params.level_sd_fraction * level
     dim = 2 if params.trend else 1
     model = _Model(
         dim=dim,
@@ -601,8 +593,7 @@ def daily_weights(
     f = np.asarray(flags)
     if not (t.ndim == 1 and y.shape == t.shape and f.shape == t.shape):
         raise ValueError(
-            f"t_s, weight_kg and flags must be 1-D of equal length, got {t.shape}, {y.shape}, "
-            f"{f.shape}"
+            f"t_s, weight_kg and flags must be 1-D of equal length, got {t.shape}, {y.shape}, {f.shape}"
         )
     if method not in ("median", "huber"):
         raise ValueError(f"method must be 'median' or 'huber', got {method!r}")
@@ -620,9 +611,7 @@ def daily_weights(
 
 def _day_numbers(days: Sequence[_dt.date | float] | np.ndarray) -> np.ndarray:
     """Days as float day numbers (``date`` -> proleptic ordinal)."""
-    return np.array(
-        [d.toordinal() if isinstance(d, _dt.date) else float(d) for d in days], dtype=float
-    )
+    return np.array([d.toordinal() if isinstance(d, _dt.date) else float(d) for d in days], dtype=float)
 
 
 def _theil_sen(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
@@ -691,10 +680,11 @@ def weight_loss_alerts(
     """Windows in which the robust weight line fell by more than ``max_loss_fraction``.
 
     For each day ``d`` with a weight, the Theil-Sen line through the daily weights in
-    ``[d - window_days, d]`` is evaluated at both ends of the window; the relative drop is the
-    loss. A robust line, not two single days, so one bad day (a full rumen, a mis-weighed day)
-    neither raises nor hides an alert. Consecutive alerting days are merged into one alert, the
-    one with the largest loss.
+    ``[d - window_days, d]`` is evaluated at the first and the last day of the window that have
+    a weight (which must be at least ``window_days / 2`` apart); the relative drop is the loss.
+    A robust line, not two single days, so one bad day (a full rumen, a mis-weighed day) neither
+    raises nor hides an alert. Alerting windows that overlap form one episode, reported once,
+    by its window with the largest loss.
 
     Parameters
     ----------
@@ -734,24 +724,32 @@ def weight_loss_alerts(
         raise ValueError("days must be strictly increasing")
     days_list = list(days)
     alerts: list[Alert] = []
-    run: Alert | None = None
+    run: Alert | None = None  # the worst window of the current episode
+    run_end = -math.inf  # last day of the episode's latest alerting window
     for k in range(x.size):
         sel = (x >= x[k] - window_days) & (x <= x[k]) & np.isfinite(y)
-        alert = None
-        if np.count_nonzero(sel) >= min_days:
-            slope, intercept = _theil_sen(x[sel], y[sel])
-            start_kg = intercept + slope * (x[k] - window_days)
-            end_kg = intercept + slope * x[k]
-            loss = (start_kg - end_kg) / start_kg
-            if loss > max_loss_fraction:
-                i0 = int(np.argmax(sel))
-                alert = Alert(days_list[i0], days_list[k], start_kg, end_kg, float(loss))
-        if alert is not None:
-            if run is None or alert.loss_fraction > run.loss_fraction:
-                run = alert
-        elif run is not None:
+        if np.count_nonzero(sel) < min_days:
+            continue
+        i0 = int(np.argmax(sel))
+        # The line is judged between the first and last day it has data for, never extrapolated:
+        # at the start of a history the window is not yet full and extrapolating its slope over
+        # the whole window would turn noise into an alert.
+        if x[k] - x[i0] < window_days / 2:
+            continue
+        slope, intercept = _theil_sen(x[sel], y[sel])
+        start_kg = intercept + slope * x[i0]
+        end_kg = intercept + slope * x[k]
+        loss = (start_kg - end_kg) / start_kg
+        if loss <= max_loss_fraction:
+            continue
+        alert = Alert(days_list[i0], days_list[k], float(start_kg), float(end_kg), float(loss))
+        # Windows that overlap belong to one episode: one loss, one alert.
+        if run is not None and x[i0] > run_end:
             alerts.append(run)
             run = None
+        if run is None or alert.loss_fraction > run.loss_fraction:
+            run = alert
+        run_end = x[k]
     if run is not None:
         alerts.append(run)
     return alerts
