@@ -1,10 +1,20 @@
 import math
 import random
+import tomllib
+from datetime import UTC, datetime, timedelta, timezone
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from services.acquire.calibration import (
+    Calibration,
+    calibrate_span,
+    calibrate_zero,
+    load_calibration,
+    save_calibration,
+)
 from services.acquire.frames import (
     FORMATS,
     RESOLUTION_KG,
@@ -369,3 +379,93 @@ def test_format_frame_errors():
         format_frame("x", Reading(1.0, True, False, False))
     assert format_frame("line", Reading(0.0, True, False, False, raw_counts=-42)) == b"-42\r\n"
     assert set(UNIT_TO_KG) == {"kg", "g", "t", "lb"}
+
+
+# ---------------------------------------------------------------- calibration (raw counts)
+# (calibration.py has no test file of its own in this tree; its tests live beside the parser
+# that applies it)
+
+T0 = datetime(2026, 12, 14, 6, 30, tzinfo=UTC)
+T1 = datetime(2026, 12, 14, 6, 45, 12, tzinfo=UTC)
+
+
+def test_zero_then_span_recovers_a_linear_cell():
+    rng = np.random.default_rng(5)
+    true_offset, true_scale = 81234.0, 0.0125  # counts, kg per count
+    empty = true_offset + rng.normal(0, 3, 500)
+    loaded = true_offset + 600.0 / true_scale + rng.normal(0, 3, 500)
+    cal = calibrate_zero(empty, now=T0)
+    assert cal.span_t is None and cal.kg_per_count == 1.0 and cal.zero_t == T0
+    cal = calibrate_span(loaded, 600.0, cal, now=T1)
+    assert cal.offset_counts == pytest.approx(true_offset, abs=0.5)
+    assert cal.kg_per_count == pytest.approx(true_scale, rel=1e-4)
+    assert (cal.zero_t, cal.span_t) == (T0, T1)
+    assert cal.to_kg(true_offset + 400.0 / true_scale) == pytest.approx(400.0, abs=0.05)
+    # re-zeroing keeps the span
+    rezero = calibrate_zero(empty + 20, cal, now=T1)
+    assert rezero.kg_per_count == cal.kg_per_count and rezero.span_t == T1
+    assert rezero.offset_counts == pytest.approx(cal.offset_counts + 20)
+    # the line parser applies it to raw counts
+    p = make_parser("line", cal)
+    [r] = p.feed(f"{round(true_offset + 400.0 / true_scale)}\r\n".encode())
+    assert r.weight_kg == pytest.approx(400.0, abs=0.05)
+
+
+def test_reversed_cell_gives_negative_scale():
+    cal = calibrate_span([900.0, 900.0], 100.0, Calibration(1000.0, 1.0))
+    assert cal.kg_per_count == pytest.approx(-1.0)
+
+
+@pytest.mark.parametrize(
+    ("call", "match"),
+    [
+        (lambda: calibrate_zero([1.0]), "at least 2"),
+        (lambda: calibrate_zero([1.0, float("nan")]), "finite"),
+        (lambda: calibrate_span([5.0, 5.0], 0.0, Calibration(0.0, 1.0)), "known_kg"),
+        (lambda: calibrate_span([5.0, 5.0], 10.0, Calibration(5.0, 1.0)), "equal the zero"),
+        (lambda: Calibration(0.0, 0.0), "kg_per_count"),
+        (lambda: Calibration(float("inf"), 1.0), "offset_counts"),
+        (lambda: Calibration(0.0, 1.0, datetime(2026, 1, 1)), "timezone-aware"),
+    ],
+)
+def test_validation(call, match):
+    with pytest.raises(ValueError, match=match):
+        call()
+
+
+def test_toml_round_trip_preserves_other_sections(tmp_path):
+    path = tmp_path / "walkweigh.toml"
+    path.write_text(
+        '# farm settings\n[bus]\nendpoint = "tcp/127.0.0.1:7447"\n\n'
+        "[acquire.calibration]\noffset_counts = 1.0\nkg_per_count = 2.0\n\n"
+        "[store]\npath = \"w.db\"\n"
+    )
+    cal = Calibration(81234.5, 0.0125, T0, T1.astimezone(timezone(timedelta(hours=1))))
+    save_calibration(path, cal, "acquire.calibration")
+    doc = tomllib.loads(path.read_text())
+    assert doc["bus"]["endpoint"] == "tcp/127.0.0.1:7447"
+    assert doc["store"]["path"] == "w.db"
+    assert path.read_text().startswith("# farm settings\n")
+    assert path.read_text().count("[acquire.calibration]") == 1
+    back = load_calibration(path, "acquire.calibration")
+    assert back == Calibration(81234.5, 0.0125, T0, T1)
+    # save again: still one table, values replaced
+    save_calibration(path, Calibration(3.0, 1e-5), "acquire.calibration")
+    assert path.read_text().count("[acquire.calibration]") == 1
+    back = load_calibration(path, "acquire.calibration")
+    assert back == Calibration(3.0, 1e-5) and back.zero_t is None
+
+
+def test_new_file_and_errors(tmp_path):
+    path = tmp_path / "new.toml"
+    save_calibration(path, Calibration(-12.25, 3.5e-7, T0))
+    assert load_calibration(path) == Calibration(-12.25, 3.5e-7, T0)
+    with pytest.raises(KeyError, match="no \\[other\\]"):
+        load_calibration(path, "other")
+    with pytest.raises(ValueError, match="section"):
+        save_calibration(path, Calibration(0.0, 1.0), "bad section]")
+    with pytest.raises(FileNotFoundError):
+        load_calibration(tmp_path / "missing.toml")
+    path.write_text("[calibration]\noffset_counts = 1.0\n")
+    with pytest.raises(KeyError, match="kg_per_count"):
+        load_calibration(path)
