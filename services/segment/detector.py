@@ -104,19 +104,17 @@ class SlidingDftMagnitude:
 
         """
         x = np.asarray(x_chunk, dtype=np.float64).ravel()
-        out = np.empty(x.size, dtype=np.float64)
-        buf, L, rot = self._buf, self.window, self._rot
-        X, count = self._x, self._count
-        for i, v in enumerate(x.tolist()):
-            old = buf[0]
-            buf.append(v)
-            X = rot * (X - old + v)
-            count += 1
-            if count % self.resync_every == 0:
-                X = self._direct()
-            out[i] = abs(X) / L if count >= L else math.nan
-        self._x, self._count = X, count
-        return out
+        return np.fromiter((self.push(v) for v in x.tolist()), dtype=np.float64, count=x.size)
+
+    def push(self, v: float) -> float:
+        """Feed one finite sample; give ``|X(k)|/L`` for the window ending here (NaN: warm-up)."""
+        old = self._buf[0]
+        self._buf.append(v)
+        self._x = self._rot * (self._x - old + v)
+        self._count += 1
+        if self._count % self.resync_every == 0:
+            self._x = self._direct()
+        return abs(self._x) / self.window if self._count >= self.window else math.nan
 
 
 def find_transients(

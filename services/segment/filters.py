@@ -112,18 +112,22 @@ class ZeroFrequencyFilter:
 
         """
         x = np.asarray(x_chunk, dtype=np.float64).ravel()
-        out = np.empty(x.size, dtype=np.float64)
-        buf, L = self._buf, self.window
-        s, count = self._sum, self._count
-        for i, v in enumerate(x.tolist()):
-            buf.append(v)
-            s += v
-            if len(buf) > L:
-                s -= buf.popleft()
-            count += 1
-            if count % L == 0:
-                # exact re-summation: bounded error, and identical for any chunking
-                s = math.fsum(buf)
-            out[i] = s / len(buf)
-        self._sum, self._count = s, count
-        return out
+        return np.fromiter((self.push(v) for v in x.tolist()), dtype=np.float64, count=x.size)
+
+    def push(self, v: float) -> float:
+        """Feed one finite sample (kg); return the filtered value for the window ending at it."""
+        buf = self._buf
+        buf.append(v)
+        self._sum += v
+        if len(buf) > self.window:
+            self._sum -= buf.popleft()
+        self._count += 1
+        if self._count % self.window == 0:
+            # exact re-summation: bounded error, and identical for any chunking
+            self._sum = math.fsum(buf)
+        return self._sum / len(buf)
+
+    @property
+    def full(self) -> bool:
+        """True once ``L`` samples have been seen since the last reset."""
+        return len(self._buf) == self.window

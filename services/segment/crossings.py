@@ -1,0 +1,858 @@
+"""Streaming segmenter of thesis chapter 5: find the part of each pass where one cow stands alone.
+
+Pipeline per sample (all O(1)): gap / non-finite check -> §5.1 zero-frequency filter
+(:class:`~services.segment.filters.ZeroFrequencyFilter`) -> Fig. 5.4 transient detector on the
+filtered signal (:class:`~services.segment.detector.SlidingDftMagnitude`, first non-zero bin)
+-> automatic zero tracking and platform occupancy on the filtered load.
+
+Both filters are causal; their outputs are stored *aligned* to the sample at the centre of
+their windows (odd window lengths make the delays whole samples), so a detector maximum at
+aligned index ``j`` is a transient between samples ``j - 1`` and ``j`` (or ``j`` and
+``j + 1``).
+
+Sections (§5.2): an *episode* is a stretch of occupied platform between two empty stretches
+(the single case of §5.1 is an episode holding one cow).  Inside an episode, each new distinct
+tag read starts a new section; the first section starts where the load comes on.  A section
+is closed by the next cow's tag, by the platform becoming empty, by a gap in the samples or by
+``section_timeout_s``.  It is published once every tag up to its end is known (tags may lag
+the samples by up to ``tag_lateness_s``) and the detector is known ``pad`` samples past it.
+
+Subsections: the prominent detector maxima around the section (search: ``find_transients``)
+cut the load into subsections; a subsection belongs to the section holding its midpoint, so a
+tag read that lands a little late does not cut a plateau in two.  Neighbours with close means
+are merged (§5.2: missing transition points).  Which subsection is one whole cow is judged by
+:class:`WholeCowCost` (duration >= ``min_alone_s`` between two real transients, mean against
+the reference weight); of the acceptable ones the rightmost is chosen (§5.2: stage "2" comes
+last before the section ends, which also resolves "1+1" subsections that weigh like the cow).
+The chosen interval is the subsection minus ``edge_guard_s`` at both ends (the transient
+itself and the filter's smearing of it).
+
+Everything depends only on sample values, sample timestamps and tag timestamps: the decision
+points (episode edges, section ends, peak-search windows) are functions of the data, and the
+filters are exact per sample, so any chunking and any interleaving of tags (within the
+lateness bound) gives the same crossings.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.segment.detector import SlidingDftMagnitude, find_transients
+from services.segment.filters import ZeroFrequencyFilter, window_samples
+
+__all__ = ["Crossing", "Segmenter", "SegmenterParams", "Subsection", "WholeCowCost"]
+
+_REAL_EDGES = ("peak", "empty")  # boundaries that are physical transients
+
+
+@dataclass(frozen=True)
+class SegmenterParams:
+    """Settings of the segmenter, validated at construction.
+
+    Parameters
+    ----------
+    rate_hz : float
+        Nominal sample rate in Hz (> 0). Window lengths are derived from it.
+    min_alone_s : float
+        Shortest time a cow must stand alone with four legs to be weighed (§5.2 time
+        boundary, one second in the thesis), s, > 0.
+    empty_threshold_kg : float
+        Zero-corrected filtered load below which the platform counts as empty, kg, > 0.
+    empty_hold_s : float
+        The load must stay below ``empty_threshold_kg`` this long to end an episode, s, > 0.
+    filter_window_s : float
+        §5.1 noise filter window, s; must be shorter than the detector window.
+    detector_window_s : float or None
+        Fig. 5.4 detector window, s; ``None`` = ``min_alone_s / 2`` (two transients closer
+        than the window merge, so it must not exceed ``min_alone_s``).
+    transient_prominence_rel : float
+        A detector maximum is a transient if its prominence is at least this fraction of
+        the load level divided by pi (a step of that fraction of the load), in (0, 1).
+    merge_rel : float
+        Neighbouring subsections whose means differ by less than this fraction of the
+        load level are merged, in [0, 1).
+    weight_tol_rel : float
+        A subsection matches a reference weight if its mean is within this fraction of it,
+        in (0, 1).
+    plateau_tol_rel : float
+        Plateau statistics: the core of a subsection is where the filtered load is within
+        this fraction of the subsection's median, in (0, 1).
+    edge_guard_s : float
+        Trimmed from both ends of the core of the chosen subsection, s, >= 0.
+    long_crossing_s : float
+        A chosen interval longer than this marks the pass "long" (cow stood still), s, > 0.
+    tag_lateness_s : float
+        Longest delay between a tag's timestamp and its arrival after the samples of that
+        time, s, >= 0.
+    tag_early_s : float
+        A tag read up to this long before an episode starts belongs to it, s, >= 0.
+    section_timeout_s : float
+        A section with no tag and no empty platform is closed after this long, s; must be
+        greater than ``long_crossing_s``.
+    zero_tau_s : float
+        Time constant of the automatic zero tracking while the platform is empty, s, > 0.
+    max_gap_s : float or None
+        A timestamp step longer than this is a gap; ``None`` = 2.5 sample periods.
+    trace_max_s : float
+        The trace/transient queues keep at most this much history if nobody drains them, s.
+    """
+
+    rate_hz: float = 100.0
+    min_alone_s: float = 1.0
+    empty_threshold_kg: float = 50.0
+    empty_hold_s: float = 0.3
+    filter_window_s: float = 0.1
+    detector_window_s: float | None = None
+    transient_prominence_rel: float = 0.15
+    merge_rel: float = 0.08
+    plateau_tol_rel: float = 0.1
+    weight_tol_rel: float = 0.1
+    edge_guard_s: float = 0.1
+    long_crossing_s: float = 5.0
+    tag_lateness_s: float = 2.0
+    tag_early_s: float = 1.0
+    section_timeout_s: float = 60.0
+    zero_tau_s: float = 5.0
+    max_gap_s: float | None = None
+    trace_max_s: float = 600.0
+
+    def __post_init__(self) -> None:
+        def positive(name: str) -> None:
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+
+        def non_negative(name: str) -> None:
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+
+        for name in ("rate_hz", "min_alone_s", "empty_threshold_kg", "empty_hold_s",
+                     "filter_window_s", "long_crossing_s", "zero_tau_s", "trace_max_s"):
+            positive(name)
+        for name in ("edge_guard_s", "tag_lateness_s", "tag_early_s"):
+            non_negative(name)
+        if self.detector_window_s is not None:
+            positive("detector_window_s")
+        if self.max_gap_s is not None:
+            positive("max_gap_s")
+        if self.detector_s > self.min_alone_s:
+            raise ValueError(
+                f"detector_window_s={self.detector_s} must not exceed min_alone_s="
+                f"{self.min_alone_s}: transients closer than the window cannot be resolved")
+        if self.filter_window_s >= self.detector_s:
+            raise ValueError(
+                f"filter_window_s={self.filter_window_s} must be shorter than "
+                f"detector_window_s={self.detector_s}")
+        if window_samples(self.rate_hz, self.detector_s) < 3:
+            raise ValueError(
+                f"detector window {self.detector_s} s at rate_hz={self.rate_hz} is under 3 samples")
+        for name in ("transient_prominence_rel", "weight_tol_rel", "plateau_tol_rel"):
+            v = getattr(self, name)
+            if not 0 < v < 1:
+                raise ValueError(f"{name} must be in (0, 1), got {v!r}")
+        if not 0 <= self.merge_rel < 1:
+            raise ValueError(f"merge_rel must be in [0, 1), got {self.merge_rel!r}")
+        if 2 * self.edge_guard_s >= self.min_alone_s:
+            raise ValueError(
+                f"2 * edge_guard_s={2 * self.edge_guard_s} must be < min_alone_s={self.min_alone_s}")
+        if not self.section_timeout_s > self.long_crossing_s:
+            raise ValueError(
+                f"section_timeout_s={self.section_timeout_s} must exceed "
+                f"long_crossing_s={self.long_crossing_s}")
+
+    @property
+    def detector_s(self) -> float:
+        """Effective detector window in s (``min_alone_s / 2`` unless set)."""
+        return self.min_alone_s / 2 if self.detector_window_s is None else self.detector_window_s
+
+    @property
+    def gap_s(self) -> float:
+        """Effective largest timestamp step that is not a gap, s."""
+        return 2.5 / self.rate_hz if self.max_gap_s is None else self.max_gap_s
+
+
+@dataclass(frozen=True)
+class Crossing:
+    """One section of the force signal and the part of it where one cow stood alone.
+
+    Intervals are half-open [start, end) in global sample indices (0 = first sample ever
+    fed); times int ns.
+
+    Attributes
+    ----------
+    index : int
+        0, 1, 2, ... in order of publication.
+    tag : str or None
+        The cow's tag, ``None`` when no read belongs to the section.
+    tag_source : str
+        ``"read"`` (a read in the section), ``"inferred"`` or ``"none"``.
+    t_on_ns, t_off_ns : int
+        Section start (first load on / tag read) and end (platform empty / next tag), ns.
+    start, end : int
+        Chosen interval (alone, four legs), sample indices; equal when unweighable.
+    t_start_ns, t_end_ns : int
+        Times of ``start`` and of the last chosen sample plus one period, ns.
+    stages : tuple of str
+        Labels of the subsections of the section, in time order ("1", "2", "1+1", "2+1",
+        "1+2"; "0" for an empty stretch), from their load relative to the cow's weight.
+    crowded : bool
+        Another cow shared the platform during the section.
+    status : str
+        ``"ok"``, ``"unweighable"`` or ``"long"`` (cow stood still, > ``long_crossing_s``).
+    reason : str
+        Why this choice (human-readable).
+    samples_kg : numpy.ndarray, shape (end - start,), float64
+        Raw (unfiltered) force samples of [start, end) minus the tracked zero, kg.
+    rate_hz : float
+        Nominal sample rate, Hz.
+    """
+
+    index: int
+    tag: str | None
+    tag_source: str
+    t_on_ns: int
+    t_off_ns: int
+    start: int
+    end: int
+    t_start_ns: int
+    t_end_ns: int
+    stages: tuple[str, ...]
+    crowded: bool
+    status: str
+    reason: str
+    samples_kg: np.ndarray
+    rate_hz: float
+
+
+@dataclass(frozen=True)
+class Subsection:
+    """Stretch between two boundaries of the load signal (sample indices, half-open).
+
+    Attributes
+    ----------
+    start, end : int
+        Boundaries (transient positions or episode edges), global sample indices.
+    left, right : str
+        Boundary kinds: ``"peak"`` (detector maximum), ``"empty"`` (load came on / went
+        off), ``"gap"``, ``"clip"`` (edge of the search window) or ``"flush"``.
+    mean_kg, std_kg : float
+        Mean and standard deviation of the filtered zero-corrected load on the core, kg.
+    core_start, core_end : int
+        The plateau proper: the stretch from the first to the last sample within
+        ``plateau_tol_rel`` of the subsection's median load, minus ``edge_guard_s`` at
+        each end (global sample indices, half-open; equal if there is none).
+    """
+
+    start: int
+    end: int
+    left: str
+    right: str
+    mean_kg: float
+    std_kg: float
+    core_start: int
+    core_end: int
+
+
+class WholeCowCost:
+    """"Is this interval one whole cow?" — the cost, separate from the transient search.
+
+    Parameters
+    ----------
+    params : SegmenterParams
+        Supplies ``rate_hz``, ``min_alone_s`` and ``weight_tol_rel``.
+    """
+
+    def __init__(self, params: SegmenterParams) -> None:
+        self.params = params
+        self.min_len = int(math.ceil(params.min_alone_s * params.rate_hz - 1e-9))
+
+    def judge(self, sub: Subsection, reference_kg: float | None) -> tuple[bool, str]:
+        """Decide whether ``sub`` can be the cow alone with four legs.
+
+        Parameters
+        ----------
+        sub : Subsection
+            Candidate subsection.
+        reference_kg : float or None
+            The identified cow's reference weight, kg; ``None`` if unknown.
+
+        Returns
+        -------
+        ok : bool
+            True if the duration test (§5.2, >= ``min_alone_s`` between two physical
+            transients) and, when a reference is known, the weight match pass.
+        why : str
+            The failed test, or "" when ``ok``.
+        """
+        p = self.params
+        if sub.left not in _REAL_EDGES or sub.right not in _REAL_EDGES:
+            return False, f"bounded by {sub.left}/{sub.right}, not by transients"
+        if sub.end - sub.start < self.min_len:
+            return False, f"{(sub.end - sub.start) / p.rate_hz:.2f} s < {p.min_alone_s} s"
+        if sub.core_end - sub.core_start < self.min_len // 2:
+            return False, (f"plateau core {(sub.core_end - sub.core_start) / p.rate_hz:.2f} s"
+                           f" < {p.min_alone_s / 2} s")
+        if reference_kg is not None and abs(sub.mean_kg - reference_kg) > p.weight_tol_rel * abs(
+            reference_kg
+        ):
+            return False, f"mean {sub.mean_kg:.0f} kg vs reference {reference_kg:.0f} kg"
+        return True, ""
+
+
+@dataclass
+class _Episode:
+    start: int
+    left: str
+    zero_kg: float
+    end: int | None = None
+    right: str | None = None
+    tags_seen: set[str] = field(default_factory=set)
+    boundaries: list[tuple[int, int, str]] = field(default_factory=list)  # (idx, t_ns, tag)
+    sec_start: int = 0
+    sec_cut: int = 0  # where the section's cow stepped on (domain start of its subsections)
+    sec_t_ns: int = 0
+    sec_left: str = "empty"
+    sec_tag: str | None = None
+    sec_source: str = "none"
+    n_reads: int = 0
+
+
+class Segmenter:
+    """Streaming chapter-5 segmenter: samples and tag reads in, crossings out.
+
+    Parameters
+    ----------
+    params : SegmenterParams
+        Validated settings.
+    reference_weight : callable
+        ``tag -> kg or None``: the cow's previously measured weight (asked once per
+        section when it is closed).
+
+    Notes
+    -----
+    Memory is bounded: samples before the oldest open section (minus the search pad) are
+    dropped, and the trace queues keep at most ``trace_max_s``.  Counters of rejected
+    input are public attributes: ``n_nonfinite``, ``n_gaps``, ``n_stray_tags``,
+    ``n_late_tags``.
+    """
+
+    def __init__(
+        self,
+        params: SegmenterParams,
+        reference_weight: Callable[[str], float | None] = lambda tag: None,
+    ) -> None:
+        self.params = p = params
+        self.reference_weight = reference_weight
+        self.cost = WholeCowCost(params)
+        self._lf = window_samples(p.rate_hz, p.filter_window_s)
+        self._ld = window_samples(p.rate_hz, p.detector_s)
+        self._filt = ZeroFrequencyFilter(self._lf)
+        self._det = SlidingDftMagnitude(self._ld)
+        self._df, self._dd = self._filt.delay, self._det.delay
+        self._hold = max(1, int(round(p.empty_hold_s * p.rate_hz)))
+        self._guard = int(round(p.edge_guard_s * p.rate_hz))
+        self._pad = 2 * self._ld + self._hold
+        self._alpha = 1.0 / (p.zero_tau_s * p.rate_hz)
+        self._gap_ns = int(round(p.gap_s * 1e9))
+        self._late_ns = int(round(p.tag_lateness_s * 1e9))
+        self._early_ns = int(round(p.tag_early_s * 1e9))
+        self._timeout_ns = int(round(p.section_timeout_s * 1e9))
+        self._period_ns = int(round(1e9 / p.rate_hz))
+        self._trace_max = int(p.trace_max_s * p.rate_hz)
+        # sample store, global index i at list position i - _base
+        self._base = 0
+        self._t: list[int] = []
+        self._raw: list[float] = []
+        self._f: list[float] = []
+        self._d: list[float] = []
+        self._n = 0
+        self._last_t: int | None = None
+        self._run_active = False
+        # occupancy state machine over aligned filtered samples
+        self._occ_next = 0
+        self._state = "unknown"  # "unknown" | "empty" | "occupied"
+        self._below = 0
+        self._zero = 0.0
+        self._episodes: list[_Episode] = []
+        self._tags: list[tuple[int, str]] = []  # pending reads, sorted by time
+        self._flushed = False
+        self._published = 0
+        self._trace_next = 0
+        self._trace: list[tuple[int, float, float]] = []
+        self._transients: list[int] = []
+        self.n_nonfinite = 0
+        self.n_gaps = 0
+        self.n_stray_tags = 0
+        self.n_late_tags = 0
+        self._tag_horizon_seen = -(2**62)
+
+    # ----------------------------------------------------------------- input
+    def add_samples(self, t_ns: np.ndarray, force_kg: np.ndarray) -> list[Crossing]:
+        """Feed a batch of samples.
+
+        Parameters
+        ----------
+        t_ns : numpy.ndarray, shape (n,), int64
+            Sample timestamps, ns, increasing (a step > ``max_gap_s`` or backwards is a gap).
+        force_kg : numpy.ndarray, shape (n,), float64
+            Force in kg; NaN/inf samples are counted in ``n_nonfinite`` and act as gaps.
+
+        Returns
+        -------
+        list of Crossing
+            Crossings whose sections could be closed, in publication order.
+
+        Raises
+        ------
+        ValueError
+            If the two arrays differ in length.
+        """
+        t = np.asarray(t_ns, dtype=np.int64).ravel()
+        x = np.asarray(force_kg, dtype=np.float64).ravel()
+        if t.size != x.size:
+            raise ValueError(f"t_ns has {t.size} samples but force_kg has {x.size}")
+        if self._flushed:
+            raise ValueError("add_samples after flush()")
+        for ti, xi in zip(t.tolist(), x.tolist(), strict=True):
+            self._push(ti, xi)
+        return self._advance()
+
+    def add_tag(self, t_ns: int, tag: str) -> list[Crossing]:
+        """Feed one tag read (its timestamp, ns, on the samples' clock).
+
+        Returns
+        -------
+        list of Crossing
+            Crossings that could be closed.
+        """
+        t = int(t_ns)
+        if t < self._tag_horizon_seen:
+            # arrived later than tag_lateness_s allows: its section may be closed already
+            self.n_late_tags += 1
+        bisect.insort(self._tags, (t, str(tag)))
+        return self._advance()
+
+    def flush(self) -> list[Crossing]:
+        """End of input: close whatever is open and publish it.
+
+        Returns
+        -------
+        list of Crossing
+            The remaining crossings.
+        """
+        if not self._flushed:
+            self._end_run()
+            self._flushed = True
+        out = self._advance()
+        return out
+
+    def drain_trace(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Return (and forget) the detector trace computed since the last call.
+
+        Returns
+        -------
+        t_ns : numpy.ndarray, shape (m,), int64
+            Sample times, ns (aligned: the value describes the signal at that time).
+        filtered_kg : numpy.ndarray, shape (m,), float64
+            §5.1 filtered force minus the tracked zero, kg (NaN near gaps).
+        detector : numpy.ndarray, shape (m,), float64
+            ``|X(1)| / L`` of the filtered force, kg (NaN near gaps / in warm-up).
+        """
+        tr, self._trace = self._trace, []
+        if not tr:
+            return np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
+        a = np.array(tr, dtype=np.float64)
+        return np.array([r[0] for r in tr], dtype=np.int64), a[:, 1], a[:, 2]
+
+    def drain_transients(self) -> np.ndarray:
+        """Return (and forget) the times of transients used by sections published since.
+
+        Returns
+        -------
+        numpy.ndarray, shape (k,), int64
+            Transient times, ns.
+        """
+        out, self._transients = np.array(self._transients, dtype=np.int64), []
+        return out
+
+    # ------------------------------------------------------------ per sample
+    def _end_run(self) -> None:
+        self._run_active = False
+
+    def _push(self, t: int, x: float) -> None:
+        if self._last_t is not None and (t - self._last_t > self._gap_ns or t <= self._last_t):
+            if self._run_active:
+                self.n_gaps += 1
+            self._end_run()
+        self._last_t = t
+        i = self._n
+        self._n += 1
+        self._t.append(t)
+        self._raw.append(x if math.isfinite(x) else math.nan)
+        self._f.append(math.nan)
+        self._d.append(math.nan)
+        if not math.isfinite(x):
+            self.n_nonfinite += 1
+            self._end_run()
+            return
+        if not self._run_active:
+            self._run_active = True
+            self._filt.reset()
+            self._det.reset()
+        y = self._filt.push(x)
+        if self._filt.full:
+            self._f[i - self._df - self._base] = y
+            dv = self._det.push(y)
+            j = i - self._df - self._dd
+            if not math.isnan(dv):
+                self._d[j - self._base] = dv
+
+    def _occ_frontier(self) -> int:
+        """Aligned indices below this have final filtered values."""
+        return self._n if self._flushed else self._n - self._df
+
+    def _det_frontier(self) -> int:
+        return self._n if self._flushed else self._n - self._df - self._dd
+
+    def _time(self, i: int) -> int:
+        i = min(max(i, self._base), self._n - 1)
+        return self._t[i - self._base]
+
+    def _index_at(self, t: int) -> int:
+        """First stored sample with time >= t (global index)."""
+        return self._base + bisect.bisect_left(self._t, t)
+
+    def _run_occupancy(self) -> None:
+        thr = self.params.empty_threshold_kg
+        stop = self._occ_frontier()
+        while self._occ_next < stop:
+            j = self._occ_next
+            self._occ_next += 1
+            f = self._f[j - self._base]
+            ep = self._episodes[-1] if self._episodes and self._episodes[-1].end is None else None
+            if math.isnan(f):
+                if ep is not None:
+                    ep.end, ep.right = j, ("flush" if self._flushed and j >= self._n - self._df
+                                           else "gap")
+                self._state, self._below = "unknown", 0
+                continue
+            g = f - self._zero
+            if self._state == "occupied":
+                assert ep is not None
+                if g < thr:
+                    self._below += 1
+                    if self._below >= self._hold:
+                        ep.end, ep.right = j - self._below + 1, "empty"
+                        self._state, self._below = "empty", 0
+                else:
+                    self._below = 0
+            elif g >= thr:
+                left = "empty" if self._state == "empty" else "gap"
+                self._episodes.append(_Episode(start=j, left=left, zero_kg=self._zero,
+                                               sec_start=j, sec_cut=j, sec_t_ns=self._time(j),
+                                               sec_left=left))
+                self._state, self._below = "occupied", 0
+            else:
+                self._state = "empty"
+                # automatic zero tracking: only while the platform is empty
+                self._zero += self._alpha * (f - self._zero)
+        if self._flushed:
+            ep = self._episodes[-1] if self._episodes and self._episodes[-1].end is None else None
+            if ep is not None:
+                ep.end, ep.right = self._n, "flush"
+
+    # ------------------------------------------------------------ decisions
+    def _tag_horizon(self) -> int:
+        if self._flushed:
+            return 2**62
+        if self._last_t is None:
+            return -(2**62)
+        return self._last_t - self._late_ns
+
+    def _assign_tags(self) -> None:
+        horizon = self._tag_horizon()
+        self._tag_horizon_seen = max(self._tag_horizon_seen, horizon)
+        occ_t = self._time(self._occ_frontier() - 1) if self._n else -(2**62)
+        while self._tags:
+            t, tag = self._tags[0]
+            if t > horizon or (not self._flushed and t + self._early_ns > occ_t):
+                return
+            self._tags.pop(0)
+            ep = self._episode_for(t)
+            if ep is None:
+                self.n_stray_tags += 1
+                continue
+            if tag in ep.tags_seen:
+                continue  # repeated read of a cow already on the platform: one crossing
+            ep.tags_seen.add(tag)
+            ep.n_reads += 1
+            if ep.n_reads == 1 and not ep.boundaries and ep.sec_tag is None:
+                ep.sec_tag, ep.sec_source = tag, "read"
+            else:
+                ep.boundaries.append((max(self._index_at(t), ep.sec_start + 1), t, tag))
+
+    def _episode_for(self, t: int) -> _Episode | None:
+        for ep in self._episodes:
+            t0 = self._time(ep.start)
+            t1 = self._time(ep.end) if ep.end is not None else 2**62
+            if t0 - self._early_ns <= t < t1:
+                return ep
+        return None
+
+    def _advance(self) -> list[Crossing]:
+        self._run_occupancy()
+        self._assign_tags()
+        self._emit_trace()
+        out: list[Crossing] = []
+        horizon = self._tag_horizon()
+        det_front = self._det_frontier()
+        occ_front = self._occ_frontier()
+        while self._episodes:
+            ep = self._episodes[0]
+            progressed = False
+            if ep.boundaries:
+                b, t_b, tag = ep.boundaries[0]
+                if self._flushed or (det_front >= b + self._pad
+                                     and (ep.end is not None or occ_front >= b + self._pad)):
+                    c, ep.sec_cut = self._close(ep, b, "tag")
+                    out.append(c)
+                    ep.boundaries.pop(0)
+                    ep.sec_start, ep.sec_t_ns, ep.sec_left = b, t_b, "tag"
+                    ep.sec_tag, ep.sec_source = tag, "read"
+                    progressed = True
+            elif ep.end is not None:
+                if self._flushed or (horizon >= self._time(ep.end) and det_front >= ep.end
+                                     + self._pad):
+                    out.append(self._close(ep, ep.end, ep.right or "empty")[0])
+                    self._episodes.pop(0)
+                    progressed = True
+            if not progressed and not ep.boundaries and (ep.end is None or not self._flushed):
+                t_to = ep.sec_t_ns + self._timeout_ns
+                b = self._index_at(t_to)
+                if (horizon >= t_to and (ep.end is None or b < ep.end) and b < self._n
+                        and det_front >= b + self._pad and occ_front >= b + self._pad):
+                    c, ep.sec_cut = self._close(ep, b, "timeout")
+                    out.append(c)
+                    ep.sec_start, ep.sec_t_ns, ep.sec_left = b, self._time(b), "timeout"
+                    progressed = True
+            if not progressed:
+                break
+        self._trim()
+        return out
+
+    def _emit_trace(self) -> None:
+        stop = self._det_frontier()
+        while self._trace_next < stop:
+            j = self._trace_next
+            k = j - self._base
+            if k >= 0:
+                z = self._zero_at(j)
+                self._trace.append((self._t[k], self._f[k] - z, self._d[k]))
+            self._trace_next += 1
+        if len(self._trace) > self._trace_max:
+            del self._trace[: len(self._trace) - self._trace_max]
+        if len(self._transients) > self._trace_max:
+            del self._transients[: len(self._transients) - self._trace_max]
+
+    def _zero_at(self, j: int) -> float:
+        for ep in self._episodes:
+            if ep.start <= j and (ep.end is None or j < ep.end):
+                return ep.zero_kg
+        return self._zero
+
+    def _trim(self) -> None:
+        keep = min((min(ep.sec_start, ep.sec_cut) for ep in self._episodes),
+                   default=self._occ_next)
+        keep = min(keep, self._occ_next, self._trace_next) - self._pad - 1
+        if self._tags:
+            keep = min(keep, self._index_at(self._tags[0][0] - self._early_ns) - self._pad - 1)
+        drop = keep - self._base
+        if drop > 4096:
+            del self._t[:drop], self._raw[:drop], self._f[:drop], self._d[:drop]
+            self._base += drop
+
+    # ---------------------------------------------------------- analysis
+    def _close(self, ep: _Episode, b: int, right_kind: str) -> tuple[Crossing, int]:
+        a = ep.sec_start
+        lo = max(ep.start, min(a, ep.sec_cut) - self._pad)
+        hi = min(ep.end if ep.end is not None else self._n, b + self._pad, self._n)
+        lo_kind = ep.left if lo == ep.start else "clip"
+        hi_kind = (ep.right or "clip") if ep.end is not None and hi == ep.end else "clip"
+        subs, peaks = self._subsections(ep, lo, hi, lo_kind, hi_kind)
+        # The next cow's tag is read some time after she stepped on (the antenna sits
+        # mid-platform, the tag is on her ear): her step-on is the last rise of the load
+        # before the read, and this cow cannot be alone after it.  Cutting there (not at
+        # the read) keeps the "1+1" stage, which can weigh like this cow, out of her section.
+        b_cut = b
+        if right_kind == "tag":
+            for n in range(len(subs) - 1, 0, -1):
+                edge = subs[n].start
+                if ep.sec_cut < edge <= b and subs[n].mean_kg > subs[n - 1].mean_kg:
+                    b_cut = edge
+                    break
+        mine = [s for s in subs if ep.sec_cut <= (s.start + s.end) // 2 < b_cut]
+        ref = self.reference_weight(ep.sec_tag) if ep.sec_tag is not None else None
+        if ref is not None and not (math.isfinite(ref) and ref > 0):
+            ref = None
+        crowded = ep.n_reads >= 2
+        for pk in peaks:
+            if a <= pk < b:
+                self._transients.append(self._time(pk))
+        chosen, reason = self._choose(mine, ref, crowded)
+        level = ref if ref is not None else (chosen.mean_kg if chosen is not None else None)
+        if level is None and mine:
+            level = max(s.mean_kg for s in mine)
+        if level is not None and mine and max(s.mean_kg for s in mine) > 1.3 * level:
+            crowded = True  # more than one cow's weight on the platform at some point
+        stages = self._label(mine, level, chosen, crowded)
+        t_on = ep.sec_t_ns if ep.sec_left != "empty" else self._time(a)
+        t_off = self._time(b) if right_kind != "flush" else self._time(b - 1) + self._period_ns
+        if chosen is None:
+            s = e = a
+            status = "unweighable"
+        else:
+            s, e = chosen.core_start, chosen.core_end
+            status = "long" if (e - s) / self.params.rate_hz > self.params.long_crossing_s else "ok"
+        samples = np.array(self._raw[s - self._base : e - self._base], dtype=np.float64)
+        samples -= ep.zero_kg
+        if ep.sec_tag is None:
+            reason = "no tag read during the section; " + reason
+        if right_kind in ("gap", "timeout", "flush"):
+            reason += f"; section closed by {right_kind}"
+        c = Crossing(
+            index=self._published, tag=ep.sec_tag, tag_source=ep.sec_source, t_on_ns=int(t_on),
+            t_off_ns=int(t_off), start=int(s), end=int(e), t_start_ns=int(self._time(s)),
+            t_end_ns=int(self._time(e - 1) + self._period_ns) if e > s else int(self._time(s)),
+            stages=stages, crowded=bool(crowded), status=status, reason=reason,
+            samples_kg=samples, rate_hz=float(self.params.rate_hz))
+        self._published += 1
+        return c, b_cut
+
+    def _subsections(self, ep: _Episode, lo: int, hi: int, lo_kind: str, hi_kind: str
+                     ) -> tuple[list[Subsection], list[int]]:
+        p = self.params
+        f = np.array(self._f[lo - self._base : hi - self._base]) - ep.zero_kg
+        d = np.array(self._d[lo - self._base : hi - self._base])
+        finite = f[np.isfinite(f)]
+        level = float(np.percentile(finite, 90)) if finite.size else 0.0
+        level = max(level, p.empty_threshold_kg)
+        prom = p.transient_prominence_rel * level / math.pi
+        peaks = [int(k) + lo for k in find_transients(d, prom, min_distance=max(1, self._ld // 4))]
+        bounds = [(lo, lo_kind)] + [(k, "peak") for k in peaks] + [(hi, hi_kind)]
+        # a peak that sits on the episode edge is that edge's own transient
+        bounds = [bd for n, bd in enumerate(bounds)
+                  if n in (0, len(bounds) - 1)
+                  or (bd[0] - lo > self._guard and hi - bd[0] > self._guard)]
+
+        def make(b0: tuple[int, str], b1: tuple[int, str]) -> Subsection:
+            i0, i1 = b0[0], max(b1[0], b0[0] + 1)
+            seg = f[i0 - lo : i1 - lo]
+            ok = np.isfinite(seg)
+            if not ok.any():
+                return Subsection(i0, i1, b0[1], b1[1], math.nan, math.nan, i0, i0)
+            # plateau statistics: the part within plateau_tol_rel of the median level is the
+            # stage itself; what lies outside it near the ends is the (slow, leg-by-leg)
+            # transition that the detector maximum only marks the middle of
+            med = float(np.median(seg[ok]))
+            inside = np.flatnonzero(ok & (np.abs(seg - med) <= p.plateau_tol_rel * abs(med)))
+            if inside.size:
+                j0 = i0 + int(inside[0]) + self._guard
+                j1 = i0 + int(inside[-1]) + 1 - self._guard
+            else:
+                j0 = j1 = i0
+            if j1 <= j0:
+                j0 = j1 = (i0 + i1) // 2
+                core = seg[ok]
+            else:
+                core = f[j0 - lo : j1 - lo]
+                core = core[np.isfinite(core)]
+            return Subsection(i0, i1, b0[1], b1[1], float(core.mean()), float(core.std()),
+                              j0, j1)
+
+        subs = [make(bounds[n], bounds[n + 1]) for n in range(len(bounds) - 1)]
+        # §5.2: where a transition point does not exist, neighbours weigh alike: merge them
+        while len(subs) > 1 and p.merge_rel > 0:
+            diffs = [abs(subs[n].mean_kg - subs[n + 1].mean_kg) for n in range(len(subs) - 1)]
+            diffs = [dd if math.isfinite(dd) else math.inf for dd in diffs]
+            n = int(np.argmin(diffs))
+            if not diffs[n] < p.merge_rel * level:
+                break
+            merged = make((subs[n].start, subs[n].left), (subs[n + 1].end, subs[n + 1].right))
+            subs[n : n + 2] = [merged]
+        used = sorted({s.start for s in subs[1:]})
+        return subs, used
+
+    def _choose(self, mine: list[Subsection], ref: float | None, crowded: bool
+                ) -> tuple[Subsection | None, str]:
+        p = self.params
+        verdicts = [(s, *self.cost.judge(s, ref)) for s in mine]
+        ok = [s for s, good, _ in verdicts if good]
+        if ref is None:
+            ok = [s for s in ok if s.mean_kg > p.empty_threshold_kg]
+        if not ok:
+            long_enough = [s for s, _, why in verdicts if "<" not in why and "bounded" not in why]
+            if ref is not None:
+                best = min(long_enough, key=lambda s: abs(s.mean_kg - ref), default=None)
+                tail = (f" (closest: {best.mean_kg:.0f} kg over "
+                        f"{(best.end - best.start) / p.rate_hz:.2f} s)" if best else "")
+                return None, (f"no subsection >= {p.min_alone_s} s matches reference "
+                              f"{ref:.0f} kg{tail}")
+            return None, f"no subsection >= {p.min_alone_s} s between two transients"
+        if len(ok) >= 2 and self._overlap_between(mine, ok):
+            return None, (f"{len(ok)} plateaus >= {p.min_alone_s} s ("
+                          + ", ".join(f"{s.mean_kg:.0f}" for s in ok)
+                          + " kg) separated by two cows on the platform: the section holds two "
+                          "cows (missed tag read?); not weighed rather than risk the wrong cow")
+        if ref is not None:
+            chosen = ok[-1]  # §5.2: several match -> the rightmost is stage "2"
+            return chosen, (f"rightmost of {len(ok)} subsection(s) >= {p.min_alone_s} s matching "
+                            f"reference {ref:.0f} kg within {p.weight_tol_rel:.0%}")
+        if not crowded:
+            # one cow alone on the platform: her whole weight is the highest long plateau
+            chosen = max(ok, key=lambda s: s.mean_kg)
+            return chosen, "no reference weight: highest plateau >= min_alone_s of a lone pass"
+        chosen = ok[-1]
+        return chosen, ("no reference weight: rightmost plateau >= min_alone_s in a crowded "
+                        "section (plateau statistics only)")
+
+    @staticmethod
+    def _overlap_between(mine: list[Subsection], ok: list[Subsection]) -> bool:
+        """True if some subsection between two candidates carries more than either one.
+
+        A load above 1.25 x both plateaus between them ("2+1" / "1+2") means a second cow
+        came on between the two plateaus, so they belong to different cows.
+        """
+        pos = [mine.index(s) for s in ok]
+        for a, b in zip(pos, pos[1:], strict=False):
+            top = 1.25 * max(mine[a].mean_kg, mine[b].mean_kg)
+            if any(mine[n].mean_kg > top for n in range(a + 1, b)):
+                return True
+        return False
+
+    @staticmethod
+    def _label(mine: list[Subsection], level: float | None, chosen: Subsection | None,
+               crowded: bool) -> tuple[str, ...]:
+        if level is None or not level > 0:
+            return tuple("?" for _ in mine)
+        out = []
+        seen_chosen = False
+        for s in mine:
+            r = s.mean_kg / level if math.isfinite(s.mean_kg) else 0.0
+            if s is chosen:
+                out.append("2")
+                seen_chosen = True
+            elif r < 0.25:
+                out.append("0")
+            elif r < 0.75:
+                out.append("1")
+            elif r < 1.25:
+                out.append("1+1" if crowded else "2")
+            else:
+                out.append("2+1" if seen_chosen else "1+2")
+        return tuple(out)
