@@ -1,0 +1,271 @@
+"""The offline pipeline: CSV import to MCAP, and ``process`` (segment + estimate, no bus).
+
+``process`` runs the same cores as the live services, fed in time order: the segment core's
+result depends only on timestamps, so the offline weights equal the live ones.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from services.estimate.weigh import resolve_method, weigh
+from services.segment.crossings import Crossing
+from services.segment.stream import SegmentStream
+from shared import messages as m
+from shared.config import Settings
+from shared.keys import KEYS
+from shared.recording import McapWriter, ReadReport, read_records
+
+log = logging.getLogger("walkweigh.pipeline")
+
+SAMPLE_COLUMNS = ("t", "force_kg")
+RFID_COLUMNS = ("t", "tag")
+
+
+@dataclass
+class ImportReport:
+    """What ``import-csv`` accepted and rejected."""
+
+    samples: int = 0
+    tags: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)
+    examples: list[str] = field(default_factory=list)
+
+    def reject(self, reason: str, where: str) -> None:
+        """Count one rejected row."""
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+        if len(self.examples) < 10:
+            self.examples.append(f"{where}: {reason}")
+
+
+def _check_header(path: Path, line: str, expected: tuple[str, ...]) -> None:
+    header = [h.strip().lstrip("\ufeff") for h in line.strip().split(",")]
+    if tuple(header) != expected:
+        raise ValueError(f"{path}: header is {','.join(header) or '(empty)'!r}; "
+                         f"expected exactly {','.join(expected)!r}")
+
+
+def read_samples_csv(path: str | Path, report: ImportReport) -> tuple[np.ndarray, np.ndarray]:
+    """Read ``t,force_kg`` rows; return int64 ns times and float64 kg, in file order.
+
+    Rows that do not parse, have a non-finite time, or whose time goes backwards are
+    rejected and counted; a non-finite force is kept as NaN (a counted invalid sample).
+
+    Raises
+    ------
+    ValueError
+        The header is not ``t,force_kg``.
+    """
+    path = Path(path)
+    t_s: list[float] = []
+    kg: list[float] = []
+    with open(path) as f:
+        _check_header(path, f.readline(), SAMPLE_COLUMNS)
+        last = -math.inf
+        for n, line in enumerate(f, start=2):
+            if not line.strip():
+                continue
+            parts = line.split(",")
+            try:
+                if len(parts) != 2:
+                    raise ValueError
+                t, x = float(parts[0]), float(parts[1])
+            except ValueError:
+                report.reject("unparsable row", f"{path.name} line {n}")
+                continue
+            if not math.isfinite(t):
+                report.reject("time not finite", f"{path.name} line {n}")
+                continue
+            if t < last:
+                report.reject("time goes backwards", f"{path.name} line {n}")
+                continue
+            if not math.isfinite(x):
+                report.reject("force not finite (kept as NaN)", f"{path.name} line {n}")
+                x = math.nan
+            last = t
+            t_s.append(t)
+            kg.append(x)
+    t_arr = np.asarray(t_s, dtype=np.float64)
+    t_ns = (np.floor(t_arr) * 1e9).astype(np.int64) + np.round((t_arr % 1.0) * 1e9).astype(np.int64)
+    return t_ns, np.asarray(kg, dtype=np.float64)
+
+
+def read_rfid_csv(path: str | Path, report: ImportReport) -> list[tuple[int, str]]:
+    """Read ``t,tag`` rows; return ``(t_ns, tag)`` sorted by time. Bad rows are counted.
+
+    Raises
+    ------
+    ValueError
+        The header is not ``t,tag``.
+    """
+    path = Path(path)
+    out: list[tuple[int, str]] = []
+    with open(path) as f:
+        _check_header(path, f.readline(), RFID_COLUMNS)
+        for n, line in enumerate(f, start=2):
+            if not line.strip():
+                continue
+            parts = [p.strip() for p in line.split(",")]
+            try:
+                if len(parts) != 2:
+                    raise ValueError
+                t = float(parts[0])
+            except ValueError:
+                report.reject("unparsable tag row", f"{path.name} line {n}")
+                continue
+            tag = parts[1]
+            if not math.isfinite(t):
+                report.reject("tag time not finite", f"{path.name} line {n}")
+                continue
+            if not tag or tag in ("0", "null", "None"):
+                report.reject("empty tag", f"{path.name} line {n}")
+                continue
+            out.append((int(round(t * 1e9)), tag))
+    out.sort()
+    return out
+
+
+def nominal_rate_hz(t_ns: np.ndarray) -> float:
+    """Sample rate from the median sample interval (robust to gaps and jitter)."""
+    if len(t_ns) < 2:
+        return 100.0
+    dt = np.diff(t_ns)
+    dt = dt[dt > 0]
+    if not len(dt):
+        return 100.0
+    return float(1e9 / np.median(dt))
+
+
+def import_csv(samples: str | Path, rfid: str | Path | None, out: str | Path, farm: str, scale: str,
+               batch: int = 100) -> ImportReport:
+    """Convert a samples CSV and an RFID CSV into an MCAP recording like a live one.
+
+    Raises
+    ------
+    ValueError
+        A header is wrong, or the samples file holds no valid sample.
+    """
+    report = ImportReport()
+    t_ns, kg = read_samples_csv(samples, report)
+    tags = read_rfid_csv(rfid, report) if rfid else []
+    if not len(t_ns):
+        raise ValueError(f"{samples}: no valid sample rows")
+    rate = nominal_rate_hz(t_ns)
+    report.samples, report.tags = len(t_ns), len(tags)
+    s_key = KEYS["samples"].expr(farm, scale)
+    t_key = KEYS["tags"].expr(farm, scale)
+    with McapWriter(Path(out)) as w:
+        k = 0
+        seq = 0
+        for i in range(0, len(t_ns), batch):
+            j = min(i + batch, len(t_ns))
+            while k < len(tags) and tags[k][0] <= t_ns[j - 1]:
+                w.write_message(t_key, m.TagRead(seq=k, t_ns=tags[k][0], scale=scale, tag=tags[k][1],
+                                                 raw=tags[k][1]))
+                k += 1
+            w.write_message(s_key, m.SampleBatch(
+                seq=seq, t_ns=int(t_ns[i]), scale=scale, rate_hz=rate,
+                sample_t_ns=t_ns[i:j].tolist(), force_kg=kg[i:j].tolist(), first_index=i),
+                log_time_ns=int(t_ns[j - 1]))
+            seq += 1
+        for k2 in range(k, len(tags)):
+            w.write_message(t_key, m.TagRead(seq=k2, t_ns=tags[k2][0], scale=scale, tag=tags[k2][1],
+                                             raw=tags[k2][1]))
+    return report
+
+
+@dataclass(frozen=True)
+class ProcessedCrossing:
+    """One crossing with its weight, as ``process`` writes it."""
+
+    crossing: Crossing
+    weight_kg: float | None
+    uncertainty_kg: float | None
+    status: str
+    method: str
+
+    def record(self) -> dict[str, object]:
+        """The public JSON object (``walkweigh process`` output contract)."""
+        return m.weight_record(tag=self.crossing.tag, t_ns=int(self.crossing.t_off_ns),
+                               weight_kg=self.weight_kg, status=self.status, method=self.method,
+                               uncertainty_kg=self.uncertainty_kg)
+
+
+RawEvent = tuple[str, object]
+
+
+def raw_events(path: str | Path, report: ReadReport | None = None) -> Iterator[RawEvent]:
+    """Samples and tags of a recording in time order: ``("samples", SampleBatch)`` / ``("tag", TagRead)``.
+
+    Only the first scale found is processed; other scales' messages are counted and logged.
+    """
+    items: list[tuple[int, int, RawEvent]] = []
+    scale = None
+    others = 0
+    for n, rec in enumerate(read_records(path, report=report)):
+        if rec.schema not in (m.SampleBatch.SCHEMA, m.TagRead.SCHEMA):
+            continue
+        try:
+            msg = rec.decode()
+        except Exception as exc:  # noqa: BLE001 - a bad message is skipped, counted, logged
+            log.warning("skipping a bad %s message on %s: %s", rec.schema, rec.topic, exc)
+            continue
+        assert isinstance(msg, m.SampleBatch | m.TagRead)
+        if scale is None:
+            scale = msg.scale
+        elif msg.scale != scale:
+            others += 1
+            continue
+        if isinstance(msg, m.SampleBatch):
+            if msg.sample_t_ns:
+                items.append((msg.sample_t_ns[-1], n, ("samples", msg)))
+        else:
+            items.append((msg.t_ns, n, ("tag", msg)))
+    if others:
+        log.warning("%d messages of other scales than %s were not processed", others, scale)
+    items.sort(key=lambda x: (x[0], x[1]))
+    for _, _, ev in items:
+        yield ev
+
+
+def process_events(events: Iterable[RawEvent], settings: Settings,
+                   reference_weight: Callable[[str], float | None]) -> Iterator[ProcessedCrossing]:
+    """Segment and weigh a time-ordered stream of raw events (the offline pipeline)."""
+    method = resolve_method(settings.estimate.method)
+    s = settings.segment
+    stream = SegmentStream(s.min_alone_s, s.long_crossing_s, reference_weight)
+
+    def weighed(found: list[Crossing]) -> Iterator[ProcessedCrossing]:
+        for c in found:
+            est = weigh(np.asarray(c.samples_kg), c.rate_hz, c.status, method)
+            yield ProcessedCrossing(c, est.weight_kg, est.uncertainty_kg, est.status, est.method)
+
+    for kind, msg in events:
+        if isinstance(msg, m.SampleBatch):
+            yield from weighed(stream.samples(np.asarray(msg.sample_t_ns, dtype=np.int64),
+                                              np.asarray(msg.force_kg, dtype=np.float64),
+                                              msg.rate_hz))
+        elif isinstance(msg, m.TagRead):
+            yield from weighed(stream.tag(msg.t_ns, msg.tag))
+    yield from weighed(stream.flush())
+
+
+def process_file(path: str | Path, settings: Settings, herd: dict[str, float],
+                 out: str | Path | None) -> list[ProcessedCrossing]:
+    """``walkweigh process``: weigh every crossing of a recording, write JSON lines."""
+    report = ReadReport()
+    results = list(process_events(raw_events(path, report), settings, herd.get))
+    if report.truncated:
+        log.warning("%s was truncated (%s): processed what was readable", path, report.error)
+    if out is not None:
+        with open(out, "w") as f:
+            for r in results:
+                f.write(json.dumps(r.record()) + "\n")
+    return results

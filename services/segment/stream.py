@@ -1,0 +1,59 @@
+"""The segmenter as both the live service and the offline pipeline drive it.
+
+The core's sample rate comes from the stream itself, so the :class:`Segmenter` is created at
+the first batch; tag reads seen before it are held and handed over then. Keeping this in one
+place is what makes ``walkweigh process`` give exactly the live crossings.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from services.segment.crossings import Crossing, Segmenter, SegmenterParams
+
+
+class SegmentStream:
+    """Feed batches and tag reads; get crossings as soon as they close.
+
+    Parameters
+    ----------
+    min_alone_s, long_crossing_s : float
+        See :class:`SegmenterParams`.
+    reference_weight : callable
+        ``tag -> kg or None``: the cow's weight known from earlier days.
+    """
+
+    def __init__(self, min_alone_s: float, long_crossing_s: float,
+                 reference_weight: Callable[[str], float | None]) -> None:
+        self._min_alone_s = min_alone_s
+        self._long_crossing_s = long_crossing_s
+        self._reference = reference_weight
+        self.segmenter: Segmenter | None = None
+        self._pending: list[tuple[int, str]] = []
+
+    def samples(self, t_ns: np.ndarray, force_kg: np.ndarray, rate_hz: float) -> list[Crossing]:
+        """Add one batch of samples (int64 ns, float64 kg)."""
+        out: list[Crossing] = []
+        if self.segmenter is None:
+            params = SegmenterParams(rate_hz=rate_hz, min_alone_s=self._min_alone_s,
+                                     long_crossing_s=self._long_crossing_s)
+            self.segmenter = Segmenter(params, self._reference)
+            for t, tag in self._pending:
+                out += self.segmenter.add_tag(t, tag)
+            self._pending.clear()
+        out += self.segmenter.add_samples(np.asarray(t_ns, dtype=np.int64),
+                                          np.asarray(force_kg, dtype=np.float64))
+        return out
+
+    def tag(self, t_ns: int, tag: str) -> list[Crossing]:
+        """Add one tag read."""
+        if self.segmenter is None:
+            self._pending.append((int(t_ns), tag))
+            return []
+        return self.segmenter.add_tag(int(t_ns), tag)
+
+    def flush(self) -> list[Crossing]:
+        """End of input: close what is open."""
+        return self.segmenter.flush() if self.segmenter is not None else []

@@ -1,0 +1,150 @@
+"""Zenoh session setup and typed publish/subscribe helpers.
+
+Defaults need nothing installed and keep everything on the machine: explicit loopback
+endpoints, multicast scouting off. ``walkweigh up`` opens a router-mode session as the hub
+(peers do not relay for each other, ``../shared/STACK-NOTES.md``); services are peers that
+connect to it, or to an external ``zenohd`` router named in the configuration.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections.abc import Callable
+
+import zenoh
+
+from shared import messages as m
+from shared.config import BusSettings
+
+log = logging.getLogger(__name__)
+
+
+def zenoh_config(bus: BusSettings) -> zenoh.Config:
+    """Translate bus settings into a Zenoh configuration.
+
+    Peers keep retrying their connect endpoints (a service started before its router waits
+    for it instead of failing), with a short retry period so a restarted router is found
+    again within about a second.
+    """
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(bus.mode))
+    conf.insert_json5("listen/endpoints", json.dumps(list(bus.listen)))
+    conf.insert_json5("connect/endpoints", json.dumps(list(bus.connect)))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(bus.multicast_scouting))
+    if bus.mode != "router":
+        conf.insert_json5("connect/timeout_ms", "-1")
+        conf.insert_json5("connect/exit_on_failure", "false")
+        conf.insert_json5(
+            "connect/retry",
+            json.dumps({"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}),
+        )
+    if bus.tls_root_ca or bus.tls_cert:
+        tls: dict[str, object] = {}
+        if bus.tls_root_ca:
+            tls["root_ca_certificate"] = bus.tls_root_ca
+        if bus.tls_cert:
+            tls["listen_certificate"] = bus.tls_cert
+            tls["listen_private_key"] = bus.tls_key
+            tls["connect_certificate"] = bus.tls_cert
+            tls["connect_private_key"] = bus.tls_key
+            tls["enable_mtls"] = True
+        conf.insert_json5("transport/link/tls", json.dumps(tls))
+    return conf
+
+
+def open_session(bus: BusSettings) -> zenoh.Session:
+    """Open a Zenoh session; use it as a context manager so its threads end with it."""
+    return zenoh.open(zenoh_config(bus))
+
+
+class Publisher:
+    """A typed publisher on one key that stamps consecutive sequence numbers.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        Open session.
+    key : str
+        Concrete key expression.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str) -> None:
+        self.key = key
+        self._pub = session.declare_publisher(key)
+        self._seq = 0
+        self._lock = threading.Lock()
+
+    def next_seq(self) -> int:
+        """Reserve and return the next sequence number."""
+        with self._lock:
+            seq = self._seq
+            self._seq += 1
+            return seq
+
+    def put(self, msg: m.Message) -> None:
+        """Publish one message (its ``seq`` must come from :meth:`next_seq`)."""
+        self._pub.put(m.encode(msg))
+
+    def wait_matching(self, timeout_s: float) -> bool:
+        """Wait until a subscriber matches this key; False when none did in time."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self._pub.matching_status.matching:
+                return True
+            time.sleep(0.02)
+        return False
+
+    def undeclare(self) -> None:
+        """Withdraw the publisher."""
+        self._pub.undeclare()
+
+
+def subscribe(
+    session: zenoh.Session,
+    key: str,
+    kind: type[m.Message],
+    handler: Callable[[str, m.Message], None],
+    on_error: Callable[[str, Exception], None] | None = None,
+) -> zenoh.Subscriber:
+    """Subscribe to a key and hand each decoded message to ``handler(key, msg)``.
+
+    A payload that does not decode as ``kind`` is not passed on: ``on_error(key, exc)`` is
+    called (or a warning logged), so one bad publisher cannot crash a service.
+    """
+
+    def _on_sample(sample: zenoh.Sample) -> None:
+        key_str = str(sample.key_expr)
+        try:
+            msg = m.decode(kind, sample.payload.to_bytes())
+        except Exception as exc:  # noqa: BLE001 - any malformed payload is a counted rejection
+            if on_error is not None:
+                on_error(key_str, exc)
+            else:
+                log.warning("rejected a payload on %s: %s", key_str, exc)
+            return
+        try:
+            handler(key_str, msg)
+        except Exception:
+            log.exception("handler for %s failed", key_str)
+
+    return session.declare_subscriber(key, _on_sample)
+
+
+def query(session: zenoh.Session, key: str, kind: type[m.Message], timeout_s: float) -> m.Message | None:
+    """Ask a queryable and return its first valid reply, or None on timeout or error reply."""
+    try:
+        replies = session.get(key, timeout=timeout_s)
+        for reply in replies:
+            if reply.ok is None:
+                log.debug("error reply on %s: %s", key, reply.err.payload.to_bytes())
+                continue
+            try:
+                return m.decode(kind, reply.ok.payload.to_bytes())
+            except Exception as exc:  # noqa: BLE001
+                log.warning("bad reply on %s: %s", key, exc)
+    except zenoh.ZError as exc:
+        log.warning("query %s failed: %s", key, exc)
+    return None

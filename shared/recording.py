@@ -1,0 +1,313 @@
+"""MCAP recording: write what crossed the bus, read it back, recover a file cut short.
+
+Every channel's topic is the Zenoh key expression, its message encoding ``json`` and its
+schema the message type's JSON Schema (encoding ``jsonschema``), registered under the
+versioned schema name (``walkweigh.SampleBatch/1``), so Foxglove and ``@mcap/core`` open
+the files without this code. Default index types are kept: the TypeScript reader needs them.
+
+A crash must lose at most about one second: the recorder closes the open chunk every
+``flush_s`` (``Writer.flush``, mcap >= 1.6). A file whose writer was killed has no footer;
+:func:`read_messages` then falls back to a non-seeking read of every complete chunk, and
+:func:`recover` copies those into a valid, indexed file.
+"""
+
+from __future__ import annotations
+
+import logging
+import struct
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import BinaryIO
+
+from mcap.exceptions import McapError
+from mcap.reader import NonSeekingReader, make_reader
+from mcap.writer import Writer
+
+from shared import messages as m
+
+log = logging.getLogger(__name__)
+
+PROFILE = "walkweigh"
+LIBRARY = "walkweigh"
+
+
+@dataclass(frozen=True)
+class Record:
+    """One message read back from a recording.
+
+    Attributes
+    ----------
+    topic : str
+        Key expression it was published on.
+    schema : str
+        Versioned schema name.
+    log_time_ns : int
+        When the recorder received it.
+    publish_time_ns : int
+        Its source time (``t_ns``).
+    data : bytes
+        The JSON payload as it crossed the bus.
+    """
+
+    topic: str
+    schema: str
+    log_time_ns: int
+    publish_time_ns: int
+    data: bytes
+
+    def decode(self) -> m.Message:
+        """Decode the payload as its registered message type.
+
+        Raises
+        ------
+        KeyError
+            The schema is not one of walkweigh's message types.
+        msgspec.ValidationError
+            The payload does not match the schema.
+        """
+        return m.decode(m.BY_SCHEMA[self.schema], self.data)
+
+
+class McapWriter:
+    """An MCAP file with walkweigh's schemas, written one message at a time.
+
+    Parameters
+    ----------
+    path : Path
+        File to create (overwritten).
+    chunk_size : int
+        Chunk size in bytes; chunks are also closed by :meth:`flush`.
+    """
+
+    def __init__(self, path: Path, chunk_size: int = 256 * 1024) -> None:
+        self.path = Path(path)
+        self._stream: BinaryIO = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._writer = Writer(self._stream, chunk_size=chunk_size)
+        self._writer.start(profile=PROFILE, library=LIBRARY)
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self.messages = 0
+
+    def _channel(self, topic: str, schema: str) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            sid = self._schemas.get(schema)
+            if sid is None:
+                kind = m.BY_SCHEMA[schema]
+                sid = self._writer.register_schema(schema, m.SCHEMA_ENCODING, m.schema_json(kind))
+                self._schemas[schema] = sid
+            cid = self._writer.register_channel(topic, m.MESSAGE_ENCODING, sid)
+            self._channels[topic] = cid
+        return cid
+
+    def write(self, topic: str, schema: str, data: bytes, log_time_ns: int, publish_time_ns: int,
+              sequence: int = 0) -> None:
+        """Append one message (already encoded JSON bytes)."""
+        cid = self._channel(topic, schema)
+        self._writer.add_message(cid, log_time_ns, data, publish_time_ns, sequence & 0xFFFFFFFF)
+        self.messages += 1
+
+    def write_message(self, topic: str, msg: m.Message, log_time_ns: int | None = None) -> None:
+        """Encode and append one message; log time defaults to its source time."""
+        self.write(topic, msg.SCHEMA, m.encode(msg), msg.t_ns if log_time_ns is None else log_time_ns,
+                   msg.t_ns, msg.seq)
+
+    def flush(self) -> None:
+        """Close the open chunk and push it to disk: a crash after this loses nothing before."""
+        self._writer.flush()
+        self._stream.flush()
+
+    def size_bytes(self) -> int:
+        """Bytes written so far."""
+        return self._stream.tell()
+
+    def close(self) -> None:
+        """Write the summary and footer and close the file."""
+        if self._stream.closed:
+            return
+        self._writer.finish()
+        self._stream.close()
+
+    def __enter__(self) -> McapWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class RotatingRecorder:
+    """Record to a folder of MCAP files, rotated by time and size, flushed periodically.
+
+    Files are named ``<prefix>-<UTC start time>.mcap``.
+
+    Parameters
+    ----------
+    folder : Path
+        Where the files go (created).
+    prefix : str
+        File name prefix (e.g. the scale name).
+    rotate_s : float
+        Start a new file after this many seconds.
+    rotate_bytes : int
+        Start a new file after this many bytes.
+    flush_s : float
+        Close the open chunk at least this often.
+    clock : callable
+        Monotonic time in seconds (injectable for tests).
+    """
+
+    def __init__(self, folder: Path, prefix: str, rotate_s: float = 3600.0,
+                 rotate_bytes: int = 512 * 2**20, flush_s: float = 1.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        if rotate_s <= 0 or rotate_bytes <= 0 or flush_s <= 0:
+            raise ValueError("rotate_s, rotate_bytes and flush_s must be > 0")
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.prefix = prefix
+        self.rotate_s = rotate_s
+        self.rotate_bytes = rotate_bytes
+        self.flush_s = flush_s
+        self._clock = clock
+        self._writer: McapWriter | None = None
+        self._opened = 0.0
+        self._flushed = 0.0
+        self.files: list[Path] = []
+
+    def _new_file(self) -> McapWriter:
+        stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
+        path = self.folder / f"{self.prefix}-{stamp}.mcap"
+        n = 1
+        while path.exists() or path in self.files:
+            path = self.folder / f"{self.prefix}-{stamp}-{n}.mcap"
+            n += 1
+        self.files.append(path)
+        log.info("recording to %s", path)
+        self._opened = self._flushed = self._clock()
+        return McapWriter(path)
+
+    @property
+    def current(self) -> Path | None:
+        """The file being written."""
+        return self._writer.path if self._writer else None
+
+    def write(self, topic: str, schema: str, data: bytes, log_time_ns: int, publish_time_ns: int,
+              sequence: int = 0) -> None:
+        """Append one message, rotating first if the current file is old or large enough."""
+        now = self._clock()
+        if self._writer is not None and (
+            now - self._opened >= self.rotate_s or self._writer.size_bytes() >= self.rotate_bytes
+        ):
+            self._writer.close()
+            self._writer = None
+        if self._writer is None:
+            self._writer = self._new_file()
+        self._writer.write(topic, schema, data, log_time_ns, publish_time_ns, sequence)
+        self.tick(now)
+
+    def tick(self, now: float | None = None) -> None:
+        """Flush if the last flush is older than ``flush_s`` (call this from a timer too)."""
+        now = self._clock() if now is None else now
+        if self._writer is not None and now - self._flushed >= self.flush_s:
+            self._writer.flush()
+            self._flushed = now
+
+    def close(self) -> None:
+        """Finish the current file."""
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+
+
+def _records(reader_iter: Iterator) -> Iterator[Record]:
+    for schema, channel, message in reader_iter:
+        yield Record(
+            topic=channel.topic,
+            schema=schema.name if schema is not None else "",
+            log_time_ns=message.log_time,
+            publish_time_ns=message.publish_time,
+            data=bytes(message.data),
+        )
+
+
+@dataclass
+class ReadReport:
+    """What reading a recording found besides the messages.
+
+    Attributes
+    ----------
+    truncated : bool
+        The file had no footer (its writer was killed); only complete chunks were read.
+    error : str
+        Why reading stopped early, if it did.
+    """
+
+    truncated: bool = False
+    error: str = ""
+
+
+def read_records(path: str | Path, topics: list[str] | None = None,
+                 report: ReadReport | None = None) -> Iterator[Record]:
+    """Yield every message of a recording in file order.
+
+    A file without its footer (writer killed) is read up to its last complete chunk; the
+    loss is noted in ``report`` and logged, never raised.
+
+    Raises
+    ------
+    ValueError
+        The file is not an MCAP file at all.
+    """
+    report = report if report is not None else ReadReport()
+    path = Path(path)
+    with open(path, "rb") as f:
+        try:
+            reader = make_reader(f)
+            summary_ok = reader.get_summary() is not None
+        except (McapError, EOFError, ValueError, OSError, struct.error) as exc:
+            summary_ok = False
+            first = str(exc)
+        else:
+            first = ""
+        if summary_ok:
+            try:
+                yield from _records(reader.iter_messages(topics=topics, log_time_order=False))
+                return
+            except (McapError, EOFError, ValueError, struct.error) as exc:
+                first = str(exc)
+        f.seek(0)
+        magic = f.read(8)
+        if magic != b"\x89MCAP0\r\n":
+            raise ValueError(f"{path} is not an MCAP file")
+        f.seek(0)
+        report.truncated = True
+        log.warning("%s has no valid summary (%s): reading complete chunks only", path, first)
+        wanted = set(topics) if topics else None
+        try:
+            for rec in _records(NonSeekingReader(f).iter_messages(log_time_order=False)):
+                if wanted is None or rec.topic in wanted:
+                    yield rec
+        except (McapError, EOFError, ValueError, struct.error) as exc:
+            report.error = str(exc) or type(exc).__name__
+
+
+def recover(src: str | Path, dst: str | Path) -> tuple[int, ReadReport]:
+    """Copy every readable message of ``src`` into a new, valid, indexed file ``dst``.
+
+    Returns
+    -------
+    count : int
+        Messages copied.
+    report : ReadReport
+        Whether the source was truncated and where reading stopped.
+    """
+    report = ReadReport()
+    count = 0
+    with McapWriter(Path(dst)) as out:
+        for rec in read_records(src, report=report):
+            if rec.schema not in m.BY_SCHEMA:
+                continue
+            out.write(rec.topic, rec.schema, rec.data, rec.log_time_ns, rec.publish_time_ns)
+            count += 1
+    return count, report

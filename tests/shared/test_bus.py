@@ -1,0 +1,81 @@
+"""Real Zenoh sessions on 127.0.0.1: a router hub and peers, typed messages, queries."""
+
+import threading
+import time
+
+from shared import bus
+from shared import messages as m
+from shared.config import BusSettings
+
+
+def _wait(cond, timeout=5.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+def test_peers_meet_through_the_hub_and_reject_bad_payloads(hub_endpoint):
+    hub = bus.open_session(BusSettings(mode="router", listen=(hub_endpoint,), connect=()))
+    a = bus.open_session(BusSettings(connect=(hub_endpoint,)))
+    b = bus.open_session(BusSettings(connect=(hub_endpoint,)))
+    try:
+        got, errors = [], []
+        sub = bus.subscribe(b, "walkweigh/t/s/weights", m.Weight, lambda k, msg: got.append(msg),
+                            lambda k, exc: errors.append(exc))
+        pub = bus.Publisher(a, "walkweigh/t/s/weights")
+        assert pub.wait_matching(5.0)
+        for _ in range(5):
+            pub.put(m.Weight(seq=pub.next_seq(), t_ns=time.time_ns(), scale="s", crossing_index=0,
+                             tag="982000001088420", weight_kg=612.0, uncertainty_kg=1.0, status="ok",
+                             method="mean"))
+        a.put("walkweigh/t/s/weights", b"not json")
+        assert _wait(lambda: len(got) == 5 and len(errors) == 1)
+        assert [w.seq for w in got] == [0, 1, 2, 3, 4]
+        sub.undeclare()
+    finally:
+        for s in (a, b, hub):
+            s.close()
+
+
+def test_query_reply_and_timeout(hub_endpoint):
+    hub = bus.open_session(BusSettings(mode="router", listen=(hub_endpoint,), connect=()))
+    a = bus.open_session(BusSettings(connect=(hub_endpoint,)))
+    b = bus.open_session(BusSettings(connect=(hub_endpoint,)))
+    try:
+        def answer(q):
+            tag = str(q.key_expr).rsplit("/", 1)[-1]
+            q.reply(q.key_expr, m.encode(m.ReferenceWeight(seq=0, t_ns=0, tag=tag, weight_kg=600.0,
+                                                           source="herd")))
+
+        qbl = b.declare_queryable("walkweigh/t/herd/reference/*", answer)
+        assert _wait(lambda: bus.query(a, "walkweigh/t/herd/reference/1", m.ReferenceWeight, 1.0)
+                     is not None)
+        r = bus.query(a, "walkweigh/t/herd/reference/982000001088420", m.ReferenceWeight, 2.0)
+        assert r.tag == "982000001088420" and r.weight_kg == 600.0
+        qbl.undeclare()
+        t0 = time.monotonic()
+        assert bus.query(a, "walkweigh/t/herd/reference/9", m.ReferenceWeight, 0.3) is None
+        assert time.monotonic() - t0 < 10
+    finally:
+        for s in (a, b, hub):
+            s.close()
+
+
+def test_a_peer_started_before_its_router_finds_it(hub_endpoint):
+    got = threading.Event()
+    early = bus.open_session(BusSettings(connect=(hub_endpoint,)))
+    try:
+        early.declare_subscriber("walkweigh/t/s/x", lambda s: got.set())
+        time.sleep(0.3)
+        hub = bus.open_session(BusSettings(mode="router", listen=(hub_endpoint,), connect=()))
+        late = bus.open_session(BusSettings(connect=(hub_endpoint,)))
+        try:
+            assert _wait(lambda: (late.put("walkweigh/t/s/x", b"1"), got.is_set())[1], 10.0)
+        finally:
+            late.close()
+            hub.close()
+    finally:
+        early.close()

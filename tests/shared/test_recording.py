@@ -1,0 +1,104 @@
+import json
+import os
+
+import pytest
+from mcap.reader import make_reader
+
+from shared import messages as m
+from shared.keys import KEYS
+from shared.recording import McapWriter, ReadReport, RotatingRecorder, read_records, recover
+
+TOPIC = KEYS["samples"].expr("hof", "w1")
+
+
+def _batch(i: int) -> m.SampleBatch:
+    t0 = 1_700_000_000 * 10**9 + i * 10**8
+    return m.SampleBatch(seq=i, t_ns=t0, scale="w1", rate_hz=100.0,
+                         sample_t_ns=[t0 + k * 10**7 for k in range(10)],
+                         force_kg=[float(i + k) for k in range(10)], first_index=10 * i)
+
+
+def test_written_file_reads_back_with_the_mcap_reader(tmp_path):
+    path = tmp_path / "a.mcap"
+    with McapWriter(path) as w:
+        for i in range(50):
+            w.write_message(TOPIC, _batch(i))
+        w.write_message(KEYS["tags"].expr("hof", "w1"),
+                        m.TagRead(seq=0, t_ns=1, scale="w1", tag="982000001088420"))
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary.statistics.message_count == 51
+        schemas = {s.name: s for s in summary.schemas.values()}
+        assert set(schemas) == {m.SampleBatch.SCHEMA, m.TagRead.SCHEMA}
+        assert all(s.encoding == "jsonschema" for s in schemas.values())
+        json.loads(schemas[m.SampleBatch.SCHEMA].data)
+        msgs = list(reader.iter_messages(topics=[TOPIC]))
+        assert len(msgs) == 50
+        sch, ch, msg = msgs[7]
+        assert ch.message_encoding == "json"
+        assert json.loads(msg.data)["first_index"] == 70
+        assert msg.log_time == _batch(7).t_ns and msg.sequence == 7
+
+
+def test_killed_writer_loses_at_most_the_unflushed_part(tmp_path):
+    path = tmp_path / "killed.mcap"
+    w = McapWriter(path)
+    for i in range(100):
+        w.write_message(TOPIC, _batch(i))
+        if i % 10 == 9:
+            w.flush()
+    w.write_message(TOPIC, _batch(100))
+    # The process dies here: no finish(), no footer. Simulate by copying the bytes on disk.
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data)
+    with pytest.raises(Exception):
+        make_reader(open(cut, "rb")).get_summary().statistics  # noqa: B018
+    rep = ReadReport()
+    got = [r.decode() for r in read_records(cut, report=rep)]
+    assert rep.truncated
+    assert [b.seq for b in got] == list(range(100))
+    n, rep2 = recover(cut, tmp_path / "fixed.mcap")
+    assert n == 100 and rep2.truncated
+    with open(tmp_path / "fixed.mcap", "rb") as f:
+        assert make_reader(f).get_summary().statistics.message_count == 100
+
+
+def test_garbage_and_half_files(tmp_path):
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap file at all")
+    with pytest.raises(ValueError, match="not an MCAP file"):
+        list(read_records(bad))
+    good = tmp_path / "g.mcap"
+    with McapWriter(good) as w:
+        for i in range(30):
+            w.write_message(TOPIC, _batch(i))
+            w.flush()
+    data = good.read_bytes()
+    for frac in (0.3, 0.5, 0.9):
+        part = tmp_path / f"p{frac}.mcap"
+        part.write_bytes(data[: int(len(data) * frac)])
+        rep = ReadReport()
+        seqs = [r.decode().seq for r in read_records(part, report=rep)]
+        assert rep.truncated and seqs == list(range(len(seqs)))
+
+
+def test_rotation_by_size_and_time(tmp_path):
+    now = [0.0]
+    rec = RotatingRecorder(tmp_path, "w1", rotate_s=10.0, rotate_bytes=4000, flush_s=0.5,
+                           clock=lambda: now[0])
+    for i in range(40):
+        b = _batch(i)
+        rec.write(TOPIC, b.SCHEMA, m.encode(b), b.t_ns, b.t_ns, b.seq)
+        now[0] += 0.1
+    n_size = len(rec.files)
+    assert n_size >= 2
+    now[0] += 11.0
+    b = _batch(40)
+    rec.write(TOPIC, b.SCHEMA, m.encode(b), b.t_ns, b.t_ns, b.seq)
+    rec.close()
+    assert len(rec.files) == n_size + 1
+    seqs = [r.decode().seq for f in rec.files for r in read_records(f)]
+    assert seqs == list(range(41))
+    assert all(os.path.getsize(f) > 0 for f in rec.files)

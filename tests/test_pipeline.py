@@ -1,0 +1,87 @@
+"""import-csv and process through the real command line, on simulated sessions and bad files."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from services.cli import main
+from shared import messages as m
+from shared.recording import read_records
+
+
+def _sim(tmp_path, seed=5, cows=6):
+    out = tmp_path / "sim"
+    assert main(["sim", "--seed", str(seed), "--cows", str(cows), "--out", str(out)]) == 0
+    return out
+
+
+def test_import_then_process_weighs_the_herd(tmp_path):
+    sim = _sim(tmp_path)
+    rec = tmp_path / "rec.mcap"
+    assert main(["import-csv", "--samples", str(sim / "samples.csv"), "--rfid", str(sim / "rfid.csv"),
+                 "--out", str(rec)]) == 0
+    records = list(read_records(rec))
+    batches = [r.decode() for r in records if r.schema == m.SampleBatch.SCHEMA]
+    n_rows = sum(1 for _ in open(sim / "samples.csv")) - 1
+    assert sum(len(b.force_kg) for b in batches) == n_rows
+    assert [b.first_index for b in batches] == [100 * i for i in range(len(batches))]
+    out = tmp_path / "w.jsonl"
+    assert main(["process", str(rec), "--herd", str(sim / "herd.csv"), "--out", str(out)]) == 0
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    assert rows, "no crossing found"
+    for r in rows:
+        assert list(r) == ["tag", "t", "weight_kg", "status", "method", "uncertainty_kg"]
+    truth = {c["tag"]: c for c in json.loads((sim / "truth.json").read_text())}
+    for r in rows:
+        if r["weight_kg"] is not None and r["tag"] in truth:
+            assert abs(r["weight_kg"] / truth[r["tag"]]["weight_kg"] - 1) < 0.05
+
+
+def test_process_gives_the_same_weights_twice_and_on_stdout(tmp_path):
+    sim = _sim(tmp_path, seed=8, cows=4)
+    rec = tmp_path / "rec.mcap"
+    main(["import-csv", "--samples", str(sim / "samples.csv"), "--rfid", str(sim / "rfid.csv"),
+          "--out", str(rec)])
+    a, b = tmp_path / "a.jsonl", tmp_path / "b.jsonl"
+    main(["process", str(rec), "--out", str(a)])
+    main(["process", str(rec), "--out", str(b)])
+    assert a.read_text() == b.read_text()
+    cp = subprocess.run([sys.executable, "-m", "services.cli", "process", str(rec)],
+                        capture_output=True, text=True, timeout=120)
+    assert cp.returncode == 0 and cp.stdout == a.read_text()
+
+
+@pytest.mark.parametrize("header", ["time,force\n", "t,force_kg,extra\n", "\n"])
+def test_wrong_sample_header_is_a_clear_error(tmp_path, capsys, header):
+    s = tmp_path / "s.csv"
+    s.write_text(header + "1,2\n")
+    assert main(["import-csv", "--samples", str(s), "--out", str(tmp_path / "o.mcap")]) == 2
+    err = capsys.readouterr().err
+    assert "expected exactly 't,force_kg'" in err
+
+
+def test_bad_rows_are_counted_not_fatal(tmp_path, capsys):
+    s = tmp_path / "s.csv"
+    s.write_text("t,force_kg\n1700000000.00,1\n1700000000.01,nan\nabc,1\n1700000000.005,3\n"
+                 "1700000000.02,inf\n1700000000.03,4\n")
+    r = tmp_path / "r.csv"
+    r.write_text("t,tag\n1700000000.01,982000001088420\n1700000000.02,\nx,982\n")
+    out = tmp_path / "o.mcap"
+    assert main(["import-csv", "--samples", str(s), "--rfid", str(r), "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "time goes backwards" in err and "unparsable row" in err and "empty tag" in err
+    batches = [x.decode() for x in read_records(out) if x.schema == m.SampleBatch.SCHEMA]
+    forces = [f for b in batches for f in b.force_kg]
+    assert forces == [1.0, None, None, 4.0]
+    tags = [x.decode().tag for x in read_records(out) if x.schema == m.TagRead.SCHEMA]
+    assert tags == ["982000001088420"]
+
+
+def test_process_of_missing_or_garbage_file(tmp_path, capsys):
+    assert main(["process", str(tmp_path / "none.mcap")]) == 2
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"garbage" * 10)
+    assert main(["process", str(bad)]) == 2
+    assert "not an MCAP file" in capsys.readouterr().err
