@@ -6,6 +6,8 @@ With the offline pipeline, the only code that imports several services.
 from __future__ import annotations
 
 import argparse
+import importlib
+import importlib.util
 import json
 import logging
 import sys
@@ -167,6 +169,16 @@ def _cmd_herd_import(args: argparse.Namespace, env) -> int:
     return 0
 
 
+#: Modules that contribute subcommands: each has ``add_parsers(subparsers)``, and each parser it
+#: adds sets ``func(args, environ) -> int``.
+_COMMAND_MODULES = (
+    "services.acquire.commands",
+    "services.estimate.commands",
+    "services.store.commands",
+    "services.view",
+)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The full ``walkweigh`` parser."""
     parser = argparse.ArgumentParser(
@@ -207,6 +219,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_sim_args(p)
     p.set_defaults(func=_cmd_sim)
+
+    for module in _COMMAND_MODULES:
+        if importlib.util.find_spec(module) is not None:
+            importlib.import_module(module).add_parsers(sub)
 
     herd = sub.add_parser("herd", help="the herd file")
     hs = herd.add_subparsers(dest="herd_command", required=True, metavar="ACTION")
