@@ -1,0 +1,363 @@
+"""Behaviour of the streaming chapter-5 segmenter on synthetic passes with known truth."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from services.segment.crossings import Segmenter, SegmenterParams, Subsection, WholeCowCost
+
+T0 = 1_700_000_000 * 10**9
+PLATFORM_M, SPACING_M, FRONT = 2.3, 1.4, 0.55
+
+
+def _on(x):
+    """Share of a leg pair's load on the platform at hoof position x (m), 8 cm ramps."""
+    return np.clip(x / 0.08, 0, 1) * np.clip((PLATFORM_M - x) / 0.08, 0, 1)
+
+
+class Scene:
+    """Cows moving along piecewise-linear paths; the force, the tags and the truth."""
+
+    def __init__(self, duration_s, rate_hz=100.0, seed=0, noise_kg=1.0, gait=0.05):
+        self.rate = rate_hz
+        self.t = np.arange(int(duration_s * rate_hz)) / rate_hz
+        self.rng = np.random.default_rng(seed)
+        self.noise, self.gait = noise_kg, gait
+        self.cows = []  # (tag, kg, front_share_on, hind_share_on)
+        self.tags = []  # (t_s, tag)
+
+    def add(self, tag, kg, knots, read_after_s=0.8, read=True):
+        """knots: [(t_s, front hoof position m), ...]; position is interpolated."""
+        ts, xs = zip(*knots, strict=True)
+        x = np.interp(self.t, ts, xs, left=xs[0], right=xs[-1])
+        front, hind = _on(x), _on(x - SPACING_M)
+        self.cows.append((tag, kg, front, hind))
+        if read:
+            first_on = self.t[np.argmax(front > 0)]
+            self.tags.append((first_on + read_after_s, tag))
+        return self
+
+    def walk(self, tag, kg, t_on, v, **kw):
+        end = t_on + (PLATFORM_M + SPACING_M + 0.5) / v
+        return self.add(tag, kg, [(t_on, 0.0), (end, v * (end - t_on))], **kw)
+
+    def force(self):
+        f = np.zeros_like(self.t)
+        for _, kg, front, hind in self.cows:
+            f += kg * (FRONT * front + (1 - FRONT) * hind)
+        phase = self.rng.uniform(0, 2 * np.pi)
+        f *= 1 + self.gait * np.sin(2 * np.pi * 1.6 * self.t + phase)
+        return f + self.rng.normal(0, self.noise, f.size)
+
+    def alone(self, i):
+        _, _, front, hind = self.cows[i]
+        others = sum(c[2] + c[3] for n, c in enumerate(self.cows) if n != i)
+        return (front == 1) & (hind == 1) & (np.asarray(others) == 0)
+
+    def t_ns(self):
+        return T0 + np.round(self.t * 1e9).astype(np.int64)
+
+    def tag_ns(self):
+        return [(T0 + int(round(t * 1e9)), tag) for t, tag in self.tags]
+
+
+def run(scene, force=None, refs=None, params=None, t_ns=None):
+    refs = refs if refs is not None else {c[0]: c[1] for c in scene.cows}
+    params = params or SegmenterParams(rate_hz=scene.rate)
+    seg = Segmenter(params, lambda tag: refs.get(tag))
+    out = []
+    for t, tag in scene.tag_ns():
+        out += seg.add_tag(t, tag)
+    out += seg.add_samples(scene.t_ns() if t_ns is None else t_ns,
+                           scene.force() if force is None else force)
+    out += seg.flush()
+    return out, seg
+
+
+def inside(c, mask):
+    return c.end > c.start and bool(mask[c.start : c.end].all())
+
+
+@pytest.mark.parametrize("rate", [50.0, 100.0, 200.0])
+def test_single_cow_interval_inside_alone_and_weight(rate):
+    sc = Scene(14, rate_hz=rate, seed=1).walk("A", 620.0, 3.0, 0.4)
+    out, _ = run(sc)
+    assert len(out) == 1
+    c = out[0]
+    assert (c.tag, c.tag_source, c.status, c.crowded) == ("A", "read", "ok", False)
+    assert inside(c, sc.alone(0))
+    assert (c.end - c.start) / rate >= 0.6 * sc.alone(0).sum() / rate
+    assert abs(c.samples_kg.mean() - 620.0) < 0.02 * 620.0
+    assert c.samples_kg.size == c.end - c.start and c.rate_hz == rate
+    assert "2" in c.stages
+    assert c.t_start_ns == T0 + round(c.start / rate * 1e9)
+
+
+def test_crowded_pair_each_cow_gets_her_own_plateau():
+    sc = Scene(20, seed=2)
+    sc.walk("A", 600.0, 2.0, 0.45)
+    # B steps on while A's hind legs are still on: "2" - "1" - "1+1" - "1" - "2"
+    t_b = 2.0 + (PLATFORM_M + 0.3) / 0.45
+    sc.walk("B", 640.0, t_b, 0.45)
+    out, _ = run(sc)
+    assert [c.tag for c in out] == ["A", "B"]
+    for i, c in enumerate(out):
+        assert c.status == "ok", c.reason
+        assert inside(c, sc.alone(i)), (c.start, c.end)
+        assert c.crowded
+    assert "1+1" in out[0].stages + out[1].stages
+
+
+def test_two_cows_never_alone_are_unweighable_not_invented():
+    sc = Scene(16, seed=3)
+    sc.walk("A", 600.0, 2.0, 0.5)
+    # B's front hooves come on before A's hind hooves: A is never alone with four legs
+    sc.walk("B", 700.0, 2.0 + (SPACING_M - 0.2) / 0.5, 0.5)
+    out, _ = run(sc)
+    a = [c for c in out if c.tag == "A"]
+    assert len(a) == 1 and a[0].status == "unweighable"
+    assert a[0].start == a[0].end and a[0].samples_kg.size == 0
+    assert "600" in a[0].reason
+
+
+def test_missed_read_still_finds_crossing_without_tag():
+    sc = Scene(14, seed=4).walk("A", 620.0, 3.0, 0.4, read=False)
+    out, _ = run(sc)
+    assert len(out) == 1
+    c = out[0]
+    assert c.tag is None and c.tag_source == "none" and "no tag" in c.reason
+    assert c.status == "ok" and inside(c, sc.alone(0))
+
+
+def test_repeated_reads_give_one_crossing():
+    sc = Scene(14, seed=5).walk("A", 620.0, 3.0, 0.4)
+    sc.tags += [(sc.tags[0][0] + 0.3, "A"), (sc.tags[0][0] + 0.9, "A")]
+    out, _ = run(sc)
+    assert len(out) == 1 and out[0].tag == "A" and out[0].status == "ok"
+
+
+def test_cow_standing_still_is_long_and_keeps_the_plateau():
+    sc = Scene(30, seed=6)
+    # walks on, stands 10 s with all four legs on, walks off
+    sc.add("A", 650.0, [(2.0, 0.0), (6.0, 1.8), (16.0, 1.8), (20.0, 3.8), (22.0, 4.5)])
+    out, _ = run(sc)
+    assert len(out) == 1
+    c = out[0]
+    assert c.status == "long" and inside(c, sc.alone(0))
+    assert (c.end - c.start) / sc.rate > 8.0
+
+
+def test_cow_backing_off_then_crossing():
+    sc = Scene(30, seed=7)
+    # front legs on to 0.6 m, backs off, waits, then walks over (tag read both times)
+    sc.add("A", 610.0, [(2.0, -0.1), (4.0, 0.6), (6.0, -0.4), (10.0, -0.4), (20.0, 4.2)],
+           read_after_s=1.0)
+    sc.tags.append((12.0, "A"))
+    out, _ = run(sc)
+    assert [c.tag for c in out] == ["A", "A"]
+    assert out[0].status == "unweighable" and out[0].samples_kg.size == 0
+    assert out[1].status == "ok" and inside(out[1], sc.alone(0))
+
+
+def test_no_reference_weight_uses_plateau_statistics():
+    sc = Scene(14, seed=8).walk("NEW", 580.0, 3.0, 0.4)
+    out, _ = run(sc, refs={})
+    c = out[0]
+    assert c.status == "ok" and inside(c, sc.alone(0)) and "no reference" in c.reason
+    assert abs(c.samples_kg.mean() - 580.0) < 0.02 * 580.0
+
+
+def test_reference_mismatch_is_not_weighed():
+    # the tag says a 900 kg cow, the platform carried a 600 kg one: never a wrong-cow weight
+    sc = Scene(14, seed=9).walk("A", 600.0, 3.0, 0.4)
+    out, _ = run(sc, refs={"A": 900.0})
+    assert out[0].status == "unweighable" and "900" in out[0].reason
+
+
+def test_zero_drift_is_tracked_while_empty():
+    sc = Scene(120, seed=10)
+    for k, t_on in enumerate([5.0, 40.0, 80.0]):
+        sc.walk(f"C{k}", 600.0 + 20 * k, t_on, 0.5)
+    f = sc.force() + 40.0 * sc.t / sc.t[-1]  # 40 kg of zero drift over the session
+    out, _ = run(sc, force=f)
+    assert len(out) == 3
+    for k, c in enumerate(out):
+        assert c.status == "ok" and inside(c, sc.alone(k))
+        assert abs(c.samples_kg.mean() - (600.0 + 20 * k)) < 8.0
+
+
+def test_gap_in_timestamps_closes_section_and_is_counted():
+    sc = Scene(40, seed=11)
+    sc.walk("A", 600.0, 3.0, 0.4)
+    sc.walk("B", 650.0, 20.0, 0.4)
+    t_ns = sc.t_ns().copy()
+    alone_a = np.flatnonzero(sc.alone(0))
+    mid = alone_a[alone_a.size // 2]
+    t_ns[mid:] += 3 * 10**9  # the link dropped for 3 s in the middle of A's plateau
+    sc.tags = [(t + (3.0 if t > sc.t[mid] else 0.0), tag) for t, tag in sc.tags]
+    out, seg = run(sc, t_ns=t_ns)
+    assert seg.n_gaps == 1
+    for c in out:
+        assert not (c.start < mid <= c.end - 1), "an interval spans the gap"
+    b = [c for c in out if c.tag == "B"]
+    assert len(b) == 1 and b[0].status == "ok" and inside(b[0], sc.alone(1))
+
+
+def test_nonfinite_samples_are_counted_and_never_propagate():
+    sc = Scene(30, seed=12)
+    sc.walk("A", 600.0, 3.0, 0.4)
+    sc.walk("B", 650.0, 16.0, 0.4)
+    f = sc.force()
+    f[100] = np.nan
+    f[np.flatnonzero(sc.alone(0))[10]] = np.inf
+    out, seg = run(sc, force=f)
+    assert seg.n_nonfinite == 2
+    assert all(np.isfinite(c.samples_kg).all() for c in out)
+    b = [c for c in out if c.tag == "B"]
+    assert b and b[0].status == "ok" and inside(b[0], sc.alone(1))
+    _, filt, det = seg.drain_trace()
+    assert filt.size > 0 and det.size == filt.size
+
+
+def _session(seed):
+    sc = Scene(60, seed=seed)
+    rng = np.random.default_rng(seed)
+    t = 2.0
+    for k in range(5):
+        v = rng.uniform(0.35, 0.8)
+        sc.walk(f"C{k}", rng.uniform(500, 750), t, v, read_after_s=rng.uniform(0.3, 1.2))
+        # sometimes crowd the next cow onto this one's hind legs
+        t += (PLATFORM_M + (0.3 if rng.random() < 0.5 else 2.0)) / v
+    return sc
+
+
+def _run_chunked(sc, f, cuts, lags, params=None):
+    refs = {c[0]: c[1] for c in sc.cows}
+    seg = Segmenter(params or SegmenterParams(rate_hz=sc.rate), refs.get)
+    t = sc.t_ns()
+    pending = sorted(sc.tag_ns())
+    out = []
+    if not lags:  # every tag before any sample (allowed: tags may come early)
+        for p in pending:
+            out += seg.add_tag(*p)
+        pending = []
+    bounds = [0, *sorted(cuts), t.size]
+    for n, (a, b) in enumerate(zip(bounds, bounds[1:], strict=False)):
+        if b > a and lags:
+            # tags due by this chunk's end arrive before it: a tag is then never later than
+            # tag_lateness_s (lag <= 1.95 s) behind the newest sample, and up to 1.5 s early
+            due = t[b - 1] - int(lags[n % len(lags)] * 1e9)
+            ready = [p for p in pending if p[0] <= due]
+            for p in ready:
+                pending.remove(p)
+                out += seg.add_tag(*p)
+        out += seg.add_samples(t[a:b], f[a:b])
+    for p in pending:
+        out += seg.add_tag(*p)
+    return out + seg.flush()
+
+
+def _key(c):
+    return (c.index, c.tag, c.tag_source, c.t_on_ns, c.t_off_ns, c.start, c.end, c.stages,
+            c.crowded, c.status, c.reason, c.samples_kg.tobytes())
+
+
+_SC = _session(13)
+_F = _SC.force()
+_WHOLE = [_key(c) for c in _run_chunked(_SC, _F, [], [])]
+
+
+def test_session_fixture_is_meaningful():
+    # the invariance test below is only worth something if the session has crossings
+    assert len(_WHOLE) == 5 and sum(k[9] == "ok" for k in _WHOLE) >= 3
+
+
+@settings(max_examples=15, deadline=None)
+@given(cuts=st.lists(st.integers(0, _F.size), max_size=40),
+       lags=st.lists(st.floats(-1.5, 1.95), min_size=1, max_size=5))
+def test_chunking_and_tag_arrival_do_not_change_results(cuts, lags):
+    assert [_key(c) for c in _run_chunked(_SC, _F, cuts, lags)] == _WHOLE
+
+
+def test_simulator_session_chunk_invariance_and_quality():
+    from services.acquire import simulator as sim
+    s = sim.simulate_session(5, n_cows=6)
+    refs = {c.tag: c.weight_kg for c in s.cows}
+    t = s.t_ns
+    tags = [(s.t0_ns + int(round(x * 1e9)), tag) for x, tag in zip(s.tag_t_s, s.tag_ids,
+                                                                   strict=True)]
+
+    def go(cuts):
+        seg = Segmenter(SegmenterParams(rate_hz=s.rate_hz), refs.get)
+        out = []
+        for tt, tag in tags:
+            out += seg.add_tag(tt, tag)
+        for a, b in zip([0, *cuts], [*cuts, t.size], strict=False):
+            out += seg.add_samples(t[a:b], s.force_kg[a:b])
+        return out + seg.flush()
+
+    whole = go([])
+    rng = np.random.default_rng(0)
+    assert [_key(c) for c in go(sorted(rng.integers(0, t.size, 25).tolist()))] == [
+        _key(c) for c in whole]
+    assert whole
+
+
+def test_memory_is_bounded_on_a_long_stream():
+    sc = Scene(1200, seed=14)
+    for k in range(40):
+        sc.walk(f"C{k}", 600.0, 5.0 + 29.0 * k, 0.5)
+    refs = {c[0]: c[1] for c in sc.cows}
+    seg = Segmenter(SegmenterParams(rate_hz=sc.rate), refs.get)
+    t, f = sc.t_ns(), sc.force()
+    tags = sorted(sc.tag_ns())
+    out, most = [], 0
+    for a in range(0, t.size, 500):
+        while tags and tags[0][0] <= t[min(a + 499, t.size - 1)]:
+            out += seg.add_tag(*tags.pop(0))
+        out += seg.add_samples(t[a : a + 500], f[a : a + 500])
+        most = max(most, len(seg._t))
+        seg.drain_trace()
+    out += seg.flush()
+    assert len(out) == 40 and sum(c.status == "ok" for c in out) == 40
+    assert most < 60 * sc.rate  # a minute of samples at most, not the 20-minute stream
+
+
+def test_trace_and_transients_are_aligned_with_the_steps():
+    sc = Scene(14, seed=15).walk("A", 620.0, 3.0, 0.4)
+    out, seg = run(sc)
+    t, filt, det = seg.drain_trace()
+    assert t.size == filt.size == det.size and t.size > 0.9 * sc.t.size
+    tr = (seg.drain_transients() - T0) / 1e9
+    # hind-on and front-off of A bound her alone stretch; both are among the transients
+    alone_t = sc.t[sc.alone(0)]
+    for edge in (alone_t[0], alone_t[-1]):
+        assert np.min(np.abs(tr - edge)) < 0.3
+    assert seg.drain_transients().size == 0
+
+
+def test_whole_cow_cost_rules():
+    p = SegmenterParams()
+    cost = WholeCowCost(p)
+    good = Subsection(0, 150, "peak", "peak", 600.0, 20.0, 15, 135)
+    assert cost.judge(good, 610.0)[0] and cost.judge(good, None)[0]
+    assert not cost.judge(good, 700.0)[0]
+    assert not cost.judge(Subsection(0, 90, "peak", "peak", 600.0, 20.0, 10, 80), 600.0)[0]
+    assert not cost.judge(Subsection(0, 150, "gap", "peak", 600.0, 20.0, 15, 135), 600.0)[0]
+
+
+@pytest.mark.parametrize("kw", [
+    {"rate_hz": 0.0}, {"min_alone_s": -1.0}, {"detector_window_s": 2.0},
+    {"filter_window_s": 0.6}, {"weight_tol_rel": 1.5}, {"section_timeout_s": 4.0},
+    {"edge_guard_s": 0.6}, {"rate_hz": 2.0},
+])
+def test_invalid_params_raise(kw):
+    with pytest.raises(ValueError):
+        SegmenterParams(**kw)
+
+
+def test_mismatched_arrays_raise():
+    seg = Segmenter(SegmenterParams())
+    with pytest.raises(ValueError):
+        seg.add_samples(np.zeros(3, np.int64), np.zeros(2))
