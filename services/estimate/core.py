@@ -32,6 +32,7 @@ from services.estimate.baselines import (
 )
 from services.estimate.fuzzy import estimate_fuzzy
 from services.estimate.harmonic import estimate_harmonic
+from services.estimate.mlp import estimate_mlp_default
 
 __all__ = [
     "DEFAULT_METHOD",
@@ -54,6 +55,7 @@ ESTIMATORS: dict[str, Estimator] = {
     "ren": estimate_ren,
     "peiper": estimate_peiper,
     "fuzzy": estimate_fuzzy,
+    "mlp": estimate_mlp_default,
     "harmonic": estimate_harmonic,
 }
 
