@@ -48,7 +48,7 @@ static one is blended over ``stop_blend_s``.
 
 **Heel strike.**  Every touchdown on the platform adds a zero-mean transient
 ``A sin(2 pi u / heel_strike_s)`` for ``0 <= u < heel_strike_s``, ``A = heel_strike_frac *
-share_j * m * v``: impacts grow with speed but do not bias the stride average.
+share_j * m * v^2``: impacts grow with speed but do not bias the stride average.
 
 **Platform and load cells.**  The summed force drives a second-order platform
 ``H(s) = w^2 / (s^2 + 2 zeta w s + w^2)``, ``w = 2 pi ringing_hz``, ``zeta = ringing_damping``
@@ -146,30 +146,35 @@ class SimParams:
     read_latency_max_s : float
         Reader latency is uniform in ``[0, read_latency_max_s]``, s.  Default 0.2.
     leg_spacing_m : float
-        Mean front-to-hind hoof spacing, m.  Default 1.4.
+        Mean front-to-hind hoof spacing, m.  Default 1.3.
     leg_spacing_sd_m : float
         Between-cow standard deviation of the leg spacing, m (clipped to +-2 sd).  Default 0.04.
     front_share : float
         Fraction of body weight carried by the front legs, averaged over a stride.  Default 0.55.
     speed_min_m_s, speed_max_m_s : float
-        Walking speeds are uniform in this range, m/s.  Defaults 0.3 and 1.2.
+        Walking speeds are uniform in this range, m/s.  Defaults 0.2 and 1.0 (alone with four
+        legs for about 5 s down to 0.8 s, thesis §4.3).
     stride_length_at_rest_m : float
-        Stride length extrapolated to zero speed, m.  Default 0.5.
+        Stride length extrapolated to zero speed, m.  Default 0.45.
     stride_length_per_m_s : float
-        Increase of stride length with speed, m per m/s.  Default 0.55.
+        Increase of stride length with speed, m per m/s.  Default 0.5.
+    stride_length_sd_frac : float
+        Between-cow relative standard deviation of the stride length at a given speed (clipped to
+        +-2 sd, must stay below 0.25); it spreads the alone-with-four-legs durations, which a
+        perfectly periodic gait would quantise.  Default 0.06.
     duty_at_rest : float
-        Duty factor extrapolated to zero speed.  Default 0.85.
+        Duty factor extrapolated to zero speed.  Default 0.94.
     duty_per_m_s : float
         Decrease of duty factor with speed, per m/s.  Default 0.22.
     duty_min : float
-        Lower bound of the duty factor (a walk keeps >= 2 hooves down).  Default 0.55.
+        Lower bound of the duty factor (a walk keeps >= 2 hooves down).  Default 0.6.
     shape_q_at_rest : float
-        Alexander's shape factor ``q`` at zero speed.  Default 0.0.
+        Alexander's shape factor ``q`` at zero speed.  Default -0.05.
     shape_q_per_m_s : float
-        Increase of ``q`` with speed, per m/s.  Default 0.35.
+        Increase of ``q`` with speed, per m/s.  Default 0.45.
     heel_strike_frac : float
-        Heel-strike amplitude as a fraction of the leg's static load per m/s of speed.
-        Default 0.25.
+        Heel-strike amplitude as a fraction of the leg's static load per (m/s)^2 of speed (the
+        impact grows with the kinetic energy of the hoof).  Default 0.4.
     heel_strike_s : float
         Duration of a heel-strike transient, s.  Default 0.04.
     noise_kg : float
@@ -237,19 +242,20 @@ class SimParams:
     antenna_x_m: float = 1.15
     head_offset_m: float = 0.6
     read_latency_max_s: float = 0.2
-    leg_spacing_m: float = 1.4
+    leg_spacing_m: float = 1.3
     leg_spacing_sd_m: float = 0.04
     front_share: float = 0.55
-    speed_min_m_s: float = 0.3
-    speed_max_m_s: float = 1.2
-    stride_length_at_rest_m: float = 0.5
-    stride_length_per_m_s: float = 0.55
-    duty_at_rest: float = 0.85
+    speed_min_m_s: float = 0.2
+    speed_max_m_s: float = 1.0
+    stride_length_at_rest_m: float = 0.45
+    stride_length_per_m_s: float = 0.5
+    stride_length_sd_frac: float = 0.06
+    duty_at_rest: float = 0.94
     duty_per_m_s: float = 0.22
-    duty_min: float = 0.55
-    shape_q_at_rest: float = 0.0
-    shape_q_per_m_s: float = 0.35
-    heel_strike_frac: float = 0.25
+    duty_min: float = 0.6
+    shape_q_at_rest: float = -0.05
+    shape_q_per_m_s: float = 0.45
+    heel_strike_frac: float = 0.4
     heel_strike_s: float = 0.04
     noise_kg: float = 0.5
     ringing_hz: float = 15.0
@@ -300,7 +306,7 @@ class SimParams:
             _check(v > 0, f"SimParams.{name} must be > 0, got {v}")
         non_negative = (
             "antenna_x_m", "head_offset_m", "read_latency_max_s", "leg_spacing_sd_m",
-            "stride_length_per_m_s", "duty_per_m_s", "heel_strike_frac", "noise_kg",
+            "stride_length_per_m_s", "stride_length_sd_frac", "duty_per_m_s", "heel_strike_frac", "noise_kg",
             "drift_kg_per_h", "sway_frac", "sway_hz", "stop_min_s", "backoff_wait_min_s",
             "repeat_delay_min_s", "gap_min_s", "tight_gap_m", "min_alone_s", "lead_in_s",
             "lead_out_s",
@@ -333,6 +339,8 @@ class SimParams:
                f"SimParams.leg_spacing_m + 2 leg_spacing_sd_m ({self.leg_spacing_m} + "
                f"2*{self.leg_spacing_sd_m}) must be < platform_length_m ({self.platform_length_m}),"
                " or no cow fits on the platform")
+        _check(self.stride_length_sd_frac < 0.25,
+               f"SimParams.stride_length_sd_frac must be < 0.25, got {self.stride_length_sd_frac}")
         _check(0.0 < self.front_share < 1.0,
                f"SimParams.front_share must be in (0, 1), got {self.front_share}")
         _check(0.5 < self.duty_min <= self.duty_at_rest < 1.0,
@@ -554,8 +562,11 @@ class _Gait:
     k_last: np.ndarray = field(repr=False)
 
     @staticmethod
-    def make(weight_kg: float, v: float, phi0: float, spacing: float, p: SimParams) -> _Gait:
-        period = stride_period_s(v, p)
+    def make(
+        weight_kg: float, v: float, phi0: float, spacing: float, p: SimParams,
+        stride_factor: float = 1.0,
+    ) -> _Gait:
+        period = stride_period_s(v, p) * stride_factor
         beta = duty_factor(v, p)
         q = p.shape_q_at_rest + p.shape_q_per_m_s * v
         offs = np.where(_IS_FRONT, 0.0, spacing)
@@ -723,8 +734,10 @@ def _backoff_warp(g: _Gait, p: SimParams, rng: np.random.Generator) -> _Warp:
 
 
 def _sample_gait(weight: float, v: float, p: SimParams, rng: np.random.Generator) -> _Gait:
-    spacing = p.leg_spacing_m + p.leg_spacing_sd_m * float(np.clip(rng.standard_normal(), -2, 2))
-    return _Gait.make(weight, v, float(rng.uniform()), spacing, p)
+    z = np.clip(rng.standard_normal(2), -2.0, 2.0)
+    spacing = p.leg_spacing_m + p.leg_spacing_sd_m * float(z[0])
+    stride_factor = 1.0 + p.stride_length_sd_frac * float(z[1])
+    return _Gait.make(weight, v, float(rng.uniform()), spacing, p, stride_factor)
 
 
 # --------------------------------------------------------------------------- scheduling
@@ -786,14 +799,22 @@ def _schedule_follower(
         if b_fe - b_fs < p.min_alone_s:
             continue
         lo, hi = z_te + 1e-3 - b_ts, math.inf
-        # the follower's front hooves stay min_gap behind the leader's hind hooves from the
-        # moment she steps on (she is no faster, so the gap only widens afterwards)
-        gap = p.tight_gap_m if target == "unweighable" else p.min_gap_m
+        # From the moment she steps on (she is no faster, so the gap only widens afterwards) the
+        # follower's front hooves stay min_gap behind the leader's hind hooves.  A hoof is always
+        # within beta S / 2 of its shoulder or hip, which gives the gap between the body points.
+        # A tailgater (unweighable pair) pushes her chest against the leader's rump and her front
+        # hooves step between the leader's hind ones: only the body points keep tight_gap apart.
         lg = lead.gait
+        if target == "unweighable":
+            gap = p.tight_gap_m
+        else:
+            gap = p.min_gap_m + 0.5 * (lg.beta * lg.v * lg.period + g.beta * g.v * g.period)
         # leader hind at abs time t: v_l (t - t_c_l) - spacing_l; follower front: v (t - t_c)
         lo = max(lo, (gap + lg.spacing + v * b_ts) / lg.v + lead.t_c - b_ts)
         if target == "unweighable":
             hi = min(hi, a_fs - b_ts)
+            # no overtaking: the leader has left before the follower stops carrying her whole weight
+            lo = max(lo, a_te + p.min_alone_s - b_fe)
         else:
             two_one = target.startswith("2-2+1")
             one_two = target.endswith("1+2-2")
@@ -805,7 +826,8 @@ def _schedule_follower(
                 hi = min(hi, a_te - b_ts)
             if one_two:
                 lo = max(lo, a_fe - b_fs)
-                hi = min(hi, a_te - b_fs, b_fe - p.min_alone_s - a_te)
+                hi = min(hi, a_te - b_fs)
+                lo = max(lo, a_te + p.min_alone_s - b_fe)
             else:
                 lo = max(lo, a_te - b_fs)
         margin = 1e-3
@@ -886,7 +908,7 @@ def _render(cows: list[_Cow], p: SimParams, rng: np.random.Generator, t_end: flo
         for j in range(4):
             ks = np.arange(g.k_first[j], g.k_last[j] + 1)
             tds = g.period * (ks + _PHASES[j] + g.phi0)
-            amp = p.heel_strike_frac * g.shares[j] * g.weight_kg * g.v
+            amp = p.heel_strike_frac * g.shares[j] * g.weight_kg
             for u_td, u_lo in zip(tds, tds + g.beta * g.period, strict=True):
                 hits = c.warp.crossings(float(u_td), True)
                 hits += c.warp.crossings(float(u_lo), False)
@@ -895,7 +917,7 @@ def _render(cows: list[_Cow], p: SimParams, rng: np.random.Generator, t_end: flo
                     seg = min(max(seg, 0), slope_sign.size - 1)
                     speed = abs(np.diff(c.warp.tau)[seg] / np.diff(c.warp.t)[seg])
                     strike_t.append(c.t_c + h)
-                    strike_a.append(amp * speed)
+                    strike_a.append(amp * (g.v * speed) ** 2)
     if strike_t:
         st = np.asarray(strike_t)
         sa = np.asarray(strike_a)
