@@ -28,6 +28,7 @@ from typing import NamedTuple
 import numpy as np
 
 __all__ = [
+    "ABSOLUTE_MIN_KG",
     "Alert",
     "DailyWeight",
     "HistoryParams",
@@ -41,6 +42,10 @@ __all__ = [
 _DAY_S = 86400.0
 FLAG_OK = "ok"
 FLAG_OUTLIER = "outlier"
+_FLAG_DTYPE = "<U7"
+#: No pass below this is ever plausible, whatever the settings, kg: no animal on a walk-over
+#: scale weighs under 1 kg, and scales report fractions of a kg when nothing is on them.
+ABSOLUTE_MIN_KG = 1.0
 
 
 @dataclass(frozen=True)
@@ -69,10 +74,11 @@ class HistoryParams:
     trend_sd_fraction : float
         See ``trend``.
     min_kg, max_kg : float or None
-        Hard plausible range. A pass outside ``[min_kg, max_kg]`` (0 kg always is, since
-        ``min_kg > 0``) is an outlier with probability 1 and does not update the filter; the
-        uniform outlier density is ``1 / (max_kg - min_kg)``. ``None`` derives the bound from the
-        level: ``min_fraction * level`` and ``max_fraction * level``.
+        Hard plausible range. A pass outside ``[min_kg, max_kg]`` is an outlier with
+        probability 1 and does not update the filter (0 kg always is: ``min_kg`` is raised to
+        :data:`ABSOLUTE_MIN_KG` if below); the uniform outlier density is
+        ``1 / (max_kg - min_kg)``. ``None`` derives the bound from the level:
+        ``min_fraction * level`` and ``max_fraction * level``.
     min_fraction, max_fraction : float
         See ``min_kg``, ``max_kg``. ``0 < min_fraction < 1 < max_fraction``.
     init_passes : int
@@ -86,9 +92,10 @@ class HistoryParams:
         Rounds re-estimating ``p_ok`` (and, if ``em_obs_sd``, the observation variance) from the
         smoothed residuals; 0 keeps the given values.
     em_obs_sd : bool
-        Also re-estimate the observation sd. Off by default: on real walk-over data a second
-        animal read under the same tag makes the residuals bimodal and EM then widens the noise
-        model until the trajectory averages the two animals.
+        Also re-estimate the observation sd. Off by default: the fixed ``obs_sd_fraction`` is
+        conservative and was as accurate on the synthetic tests, and on real walk-over data a
+        second animal read under the same tag (kfino ``merinos2``) makes the residuals bimodal,
+        so the estimate depends on which animal the start picked.
     min_obs_sd_fraction : float
         Floor on the re-estimated observation sd, as a fraction of the level, so EM cannot
         collapse the noise model onto a few identical passes.
@@ -171,7 +178,8 @@ class HistoryResult:
     p_ok, obs_sd_kg : float
         Share of good passes and observation sd after the EM rounds.
     level_kg : float
-        Robust level the scale-dependent defaults were derived from (median of positive passes).
+        Robust level the scale-dependent defaults were derived from (median of the plausible
+        passes; before the range is known, of the passes of at least ``ABSOLUTE_MIN_KG``).
 
     """
 
@@ -348,7 +356,8 @@ def filter_history(
     Raises
     ------
     ValueError
-        If ``t_s`` and ``weight_kg`` differ in shape, are not 1-D, or ``t_s`` is not finite.
+        If ``t_s`` and ``weight_kg`` differ in shape, are not 1-D, or ``t_s`` is not finite;
+        or if a given ``min_kg`` / ``max_kg`` and a derived bound leave an empty range.
 
     Notes
     -----
@@ -381,9 +390,10 @@ def filter_history(
     y = y_in[order]
     t_days = (t[order] - (t[order[0]] if n else 0.0)) / _DAY_S
 
-    finite_pos = np.isfinite(y) & (y > 0)
+    finite_pos = np.isfinite(y) & (y >= ABSOLUTE_MIN_KG)
     level = float(np.median(y[finite_pos])) if finite_pos.any() else math.nan
     min_kg = params.min_kg if params.min_kg is not None else params.min_fraction * level
+    min_kg = max(min_kg, ABSOLUTE_MIN_KG)
     max_kg = params.max_kg if params.max_kg is not None else params.max_fraction * level
     if math.isfinite(min_kg) and math.isfinite(max_kg) and min_kg >= max_kg:
         raise ValueError(f"plausible range is empty: min_kg={min_kg!r} >= max_kg={max_kg!r}")
@@ -400,7 +410,7 @@ def filter_history(
                 smoothed_kg=nan_out.copy(),
                 smoothed_sd_kg=nan_out.copy(),
                 outlier_prob=np.ones(n),
-                flags=np.full(n, FLAG_OUTLIER, dtype=object),
+                flags=np.full(n, FLAG_OUTLIER, dtype=_FLAG_DTYPE),
                 implausible=~plausible,
                 min_kg=float(min_kg),
                 max_kg=float(max_kg),
@@ -453,7 +463,7 @@ def filter_history(
         model = model._replace(p_ok=p_new, r=max(r_new, r_floor) if params.em_obs_sd else model.r)
 
     outlier_prob = 1.0 - w_ok
-    flags = np.where(outlier_prob > params.outlier_threshold, FLAG_OUTLIER, FLAG_OK).astype(object)
+    flags = np.where(outlier_prob > params.outlier_threshold, FLAG_OUTLIER, FLAG_OK).astype(_FLAG_DTYPE)
     # Before the first plausible pass the forward filter only knows its start prior.
     first = int(np.argmax(plausible))
     filtered = fwd.m_post[:, 0].copy()

@@ -88,9 +88,7 @@ class ImportReport:
         text = f"{self.path}: {self.n_imported} of {self.n_rows} rows imported"
         if self.n_rejected:
             first = "; ".join(f"row {r.row}: {r.reason}" for r in self.rejections[:3])
-            text += (
-                f", {self.n_rejected} rejected ({first}{'; ...' if self.n_rejected > 3 else ''})"
-            )
+            text += f", {self.n_rejected} rejected ({first}{'; ...' if self.n_rejected > 3 else ''})"
         return text
 
 

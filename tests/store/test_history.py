@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from services.store.history import (
     Alert,
@@ -149,6 +151,61 @@ def test_synthetic_outliers_found_and_trajectory_accurate(seed, trend):
     assert np.sqrt(np.mean((res.filtered_kg - truth) ** 2)) < pass_sd
 
 
+def test_trend_model_removes_the_lag_of_the_causal_estimate_on_a_growing_lamb():
+    # A lamb growing 1/3 kg a day: the level-only random walk lags behind in real time (its
+    # causal estimate is biased low); the local-linear-trend model does not.
+    rng = np.random.default_rng(0)
+    n = 300
+    t_days = np.sort(rng.uniform(0, 90, n))
+    truth = 20 + t_days / 3
+    y = truth + rng.normal(0, 0.8, n)
+    bad = rng.random(n) < 0.3
+    y[bad] = np.where(rng.random(bad.sum()) < 0.5, 0.0, 2 * truth[bad])
+    t = T0 + t_days * DAY
+    level = filter_history(t, y)
+    trend = filter_history(t, y, HistoryParams(trend=True))
+    lag_level = np.nanmean(level.filtered_kg - truth)
+    lag_trend = np.nanmean(trend.filtered_kg - truth)
+    assert lag_level < -0.3
+    assert abs(lag_trend) < 0.15
+    for res in (level, trend):
+        np.testing.assert_array_equal(res.is_outlier, bad)
+        assert np.sqrt(np.mean((res.smoothed_kg - truth) ** 2)) < 0.4
+
+
+@settings(max_examples=100, deadline=None, derandomize=True)
+@given(
+    data=st.lists(
+        st.tuples(
+            st.floats(0, 30 * DAY),
+            st.one_of(
+                st.floats(-10, 2000),
+                st.sampled_from([0.0, float("nan"), float("inf"), 600.0, 1200.0]),
+            ),
+        ),
+        max_size=40,
+    ),
+    trend=st.booleans(),
+)
+def test_any_input_gives_a_well_formed_result(data, trend):
+    t = np.array([T0 + d[0] for d in data], dtype=float)
+    y = np.array([d[1] for d in data], dtype=float)
+    res = filter_history(t, y, HistoryParams(trend=trend))
+    n = t.size
+    for a in (res.filtered_kg, res.smoothed_kg, res.outlier_prob, res.flags, res.implausible):
+        assert a.shape == (n,)
+    assert set(res.flags) <= {"ok", "outlier"}
+    assert np.all((res.outlier_prob >= 0) & (res.outlier_prob <= 1))
+    assert np.all(res.is_outlier[res.implausible])
+    assert np.all(res.is_outlier[~(np.isfinite(y) & (y > 0))])
+    ok = ~res.is_outlier
+    assert np.all(np.isfinite(res.smoothed_kg[ok]) & (res.smoothed_sd_kg[ok] > 0))
+    if ok.any() and not trend:
+        # A random-walk level is a weighted mean of its start and the passes, so it stays in the
+        # plausible range (a trend model may extrapolate past the last pass, by design).
+        assert res.min_kg - 1e-9 <= res.smoothed_kg.min() <= res.smoothed_kg.max() <= res.max_kg
+
+
 def test_input_order_does_not_matter():
     t, y, _, _ = _synthetic(11)
     perm = np.random.default_rng(5).permutation(t.size)
@@ -191,11 +248,17 @@ def test_explicit_plausible_range_and_implausible_values():
 
 
 def test_derived_range_comes_from_the_animals_own_median():
+    # 30 passes of the animal, 10 near-zero scale readings (0.8 kg, as in spring1): the readings
+    # below ABSOLUTE_MIN_KG do not pull the level down.
     t = T0 + np.arange(40) * DAY / 2
-    y = np.r_[np.full(30, 50.0), np.zeros(10)] + np.linspace(0, 1, 40)
+    y = np.r_[50.0 + np.linspace(0, 1, 30), np.full(10, 0.8)]
     res = filter_history(t, y)
-    level = np.median(y[y > 0])
+    level = np.median(y[:30])
+    assert res.level_kg == pytest.approx(level)
     assert res.min_kg == pytest.approx(0.35 * level) and res.max_kg == pytest.approx(2.5 * level)
+    assert np.all(res.is_outlier[30:]) and not np.any(res.is_outlier[:30])
+    wide = filter_history(t, y, HistoryParams(min_fraction=0.1, max_fraction=4.0))
+    assert wide.min_kg == pytest.approx(0.1 * level) and wide.max_kg == pytest.approx(4.0 * level)
 
 
 def test_degenerate_inputs():
