@@ -469,3 +469,23 @@ def test_new_file_and_errors(tmp_path):
     path.write_text("[calibration]\noffset_counts = 1.0\n")
     with pytest.raises(KeyError, match="kg_per_count"):
         load_calibration(path)
+
+
+# ---------------------------------------------------------------- purity
+
+
+def test_parsers_import_without_io_libraries():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "for m in ('serial', 'zenoh', 'mcap', 'rerun'):\n"
+        "    sys.modules[m] = None  # any import of these now raises ImportError\n"
+        "import services.acquire.frames, services.acquire.rfid\n"
+        "import services.acquire.clock, services.acquire.calibration\n"
+        "print('ok')\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "ok"
