@@ -33,6 +33,7 @@ from services.estimate.baselines import (
 from services.estimate.fuzzy import estimate_fuzzy
 from services.estimate.harmonic import estimate_harmonic
 from services.estimate.mlp import estimate_mlp_default
+from services.estimate.pendulum import estimate_pendulum
 
 __all__ = [
     "DEFAULT_METHOD",
@@ -55,6 +56,7 @@ ESTIMATORS: dict[str, Estimator] = {
     "ren": estimate_ren,
     "peiper": estimate_peiper,
     "fuzzy": estimate_fuzzy,
+    "pendulum": estimate_pendulum,
     "mlp": estimate_mlp_default,
     "harmonic": estimate_harmonic,
 }
