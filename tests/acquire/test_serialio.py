@@ -68,6 +68,26 @@ def ad(w):
     return format_frame("ad", Reading(w, True, False, False))
 
 
+def uart_misread(data, tx_baud, rx_baud):
+    """Bytes a UART at rx_baud decodes from data sent 8N1 at tx_baud (framing errors dropped)."""
+    bits = []
+    for b in data:
+        bits += [0] + [(b >> k) & 1 for k in range(8)] + [1]
+    bits += [1] * 20
+    level = lambda t: bits[min(int(t * tx_baud), len(bits) - 1)]  # noqa: E731
+    out = bytearray()
+    t, end, step = 0.0, len(bits) / tx_baud, 1.0 / (8 * rx_baud)
+    while t < end:
+        if level(t) == 1:
+            t += step  # hunt for a start bit at 8x oversampling, as UARTs do
+            continue
+        sample = [level(t + (k + 0.5) / rx_baud) for k in range(10)]
+        if sample[9] == 1:  # valid stop bit; a framing error loses the byte
+            out.append(sum(bit << k for k, bit in enumerate(sample[1:9])))
+        t += 9.5 / rx_baud
+    return bytes(out)
+
+
 def src(url, parser, **kw):
     kw.setdefault("read_timeout_s", 0.02)
     kw.setdefault("silent_after_s", 0.3)
@@ -162,6 +182,22 @@ def test_garbage_from_baud_mismatch_then_recovery(caplog):
     assert weights == [1.0, 3.0, 3.0]  # no reading made of noise
     assert run.source.parser.rejects["bad_header"] > 0
     assert len([r for r in caplog.records if "garbage" in r.getMessage()]) == 1
+
+
+@pytest.mark.parametrize(("fmt", "tx_baud"), [("ad", 19200), ("toledo", 4800), ("sma", 2400)])
+def test_real_baud_mismatch_is_reported_as_garbage(fmt, tx_baud):
+    frames = b"".join(format_frame(fmt, Reading(400.0 + i, True, False, False)) for i in range(200))
+    assert uart_misread(frames, 9600, 9600) == frames  # the UART model itself is right
+    noise = uart_misread(frames, tx_baud, 9600)
+    assert noise and noise != frames
+    with PtyPort() as pty:
+        run = Running(src(pty.url, make_parser(fmt), garbage_after_bytes=128))
+        run.wait_open()
+        pty.write(noise)
+        bad = run.until_state("garbage")
+        run.close()
+    assert not run.readings()  # a misread line is never published as a weight
+    assert bad.bytes_in >= 128 and bad.frames_ok == 0
 
 
 def test_socket_unplug_and_back_resumes_by_itself(caplog):
