@@ -6,11 +6,11 @@ platform), a fraction of it (a partial pass), or another animal's weight under t
 here is a Kalman filter with an impulse-noise outlier model, in the spirit of kfino (Cloez,
 Sanchez et al., arXiv:2208.00961, R package ``kfino``): each pass is, with probability ``p_ok``,
 the animal's weight plus Gaussian noise, and otherwise a draw from a broad uniform distribution
-over the plausible range. It is not a port of kfino: kfino keeps a truncated mixture of Gaussians
-and fits its parameters by maximum likelihood; here each step collapses the two-component
-posterior to one Gaussian (assumed-density filtering), a forward and a backward filter are fused
-(two-filter smoother), and ``p_ok`` and the observation variance are re-estimated by a few
-expectation-maximisation rounds.
+over the plausible range. It is not a port of kfino: kfino keeps a truncated mixture of
+Gaussians and fits its parameters by maximum likelihood; here each step collapses the
+two-component posterior to one Gaussian (assumed-density filtering), a Rauch-Tung-Striebel pass
+smooths it, the start level is picked by likelihood among the first passes, and ``p_ok`` (and,
+optionally, the observation variance) is re-estimated by a few expectation-maximisation rounds.
 
 All functions are pure numpy; times are seconds (float) since the epoch unless said otherwise,
 weights are kg. The thesis (chapters 4-7) specifies the per-pass weight, not the history; this
@@ -19,6 +19,7 @@ module starts where it stops.
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import math
 from collections.abc import Sequence
@@ -33,9 +34,12 @@ __all__ = [
     "DailyWeight",
     "HistoryParams",
     "HistoryResult",
+    "HistoryState",
+    "HistoryUpdate",
     "daily_weights",
     "filter_history",
     "trend_kg_per_day",
+    "update_history",
     "weight_loss_alerts",
 ]
 
@@ -84,8 +88,8 @@ class HistoryParams:
     init_passes : int
         The filter starts from the median of the first ``init_passes`` plausible passes (not the
         first pass, which is as likely as any other to be a double or a partial).
-    init_sd_fraction : float
-        Standard deviation of that starting value, as a fraction of the level.
+    init_sd_fraction, init_sd_kg : float, float or None
+        Standard deviation of that starting value, as a fraction of the level, or in kg.
     outlier_threshold : float
         A pass is flagged ``outlier`` when its outlier probability exceeds this, in (0, 1).
     em_iterations : int
@@ -115,6 +119,7 @@ class HistoryParams:
     max_fraction: float = 2.5
     init_passes: int = 15
     init_sd_fraction: float = 0.1
+    init_sd_kg: float | None = None
     outlier_threshold: float = 0.5
     em_iterations: int = 3
     em_obs_sd: bool = False
@@ -138,6 +143,7 @@ class HistoryParams:
             "min_kg",
             "max_kg",
             "init_sd_fraction",
+            "init_sd_kg",
             "min_obs_sd_fraction",
         ):
             _positive(name, getattr(self, name))
@@ -180,6 +186,9 @@ class HistoryResult:
     level_kg : float
         Robust level the scale-dependent defaults were derived from (median of the plausible
         passes; before the range is known, of the passes of at least ``ABSOLUTE_MIN_KG``).
+    state : HistoryState or None
+        Causal filter state after the last pass, with the fitted model, to continue live with
+        :func:`update_history`; None when no pass was plausible.
 
     """
 
@@ -195,11 +204,82 @@ class HistoryResult:
     p_ok: float
     obs_sd_kg: float
     level_kg: float
+    state: HistoryState | None = None
 
     @property
     def is_outlier(self) -> np.ndarray:
         """Boolean mask of flagged passes, shape ``(n,)``."""
         return self.flags == FLAG_OUTLIER
+
+
+@dataclass(frozen=True)
+class HistoryState:
+    """Causal filter state of one animal after its latest pass, and the model it runs with.
+
+    A value (streaming state is a value): :func:`update_history` takes one and returns the next.
+    Obtain the first from ``filter_history(...).state``, which carries the start and ``p_ok``
+    fitted on the history so far.
+
+    Attributes
+    ----------
+    t_s : float
+        Time of the latest pass, seconds since the epoch.
+    mean : tuple of float
+        State mean: ``(level_kg,)``, or ``(level_kg, trend_kg_per_day)`` with the trend model.
+    cov : tuple of tuple of float
+        State covariance, kg^2 (and kg^2/day, kg^2/day^2 for the trend terms).
+    q_level_kg2_per_day, q_trend_kg2_per_day3 : float
+        Process noise of the level and of the trend.
+    r_kg2 : float
+        Observation variance of a good pass.
+    p_ok : float
+        Probability that a plausible pass is the animal.
+    min_kg, max_kg : float
+        Plausible range; the uniform outlier density is ``1 / (max_kg - min_kg)``.
+    outlier_threshold : float
+        Flag threshold on the outlier probability.
+    """
+
+    t_s: float
+    mean: tuple[float, ...]
+    cov: tuple[tuple[float, ...], ...]
+    q_level_kg2_per_day: float
+    q_trend_kg2_per_day3: float
+    r_kg2: float
+    p_ok: float
+    min_kg: float
+    max_kg: float
+    outlier_threshold: float
+
+    @property
+    def level_kg(self) -> float:
+        """Current causal estimate of the weight, kg."""
+        return self.mean[0]
+
+    @property
+    def level_sd_kg(self) -> float:
+        """Its standard deviation, kg."""
+        return math.sqrt(self.cov[0][0])
+
+
+@dataclass(frozen=True)
+class HistoryUpdate:
+    """Causal verdict on new passes from :func:`update_history`; arrays of shape ``(n,)``.
+
+    Attributes
+    ----------
+    filtered_kg, filtered_sd_kg : ndarray
+        Level estimate just after each pass and its sd, kg.
+    outlier_prob : ndarray
+        Probability that the pass is not the animal, from the passes before it only.
+    flags : ndarray of str
+        ``"ok"`` or ``"outlier"``.
+    """
+
+    filtered_kg: np.ndarray
+    filtered_sd_kg: np.ndarray
+    outlier_prob: np.ndarray
+    flags: np.ndarray
 
 
 class _Model(NamedTuple):
@@ -242,17 +322,42 @@ def _transition(dim: int, dt_days: float, model: _Model) -> tuple[np.ndarray, np
     return f, q
 
 
+def _step(
+    m: np.ndarray, p: np.ndarray, dt_days: float, y: float, plausible: bool, model: _Model
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, float]:
+    """One pass of the filter: prior, collapsed posterior, ok-probability and evidence.
+
+    At a plausible pass the exact posterior is a two-component mixture: the Kalman update (the
+    pass is the animal, weight ``w``) and the unchanged prior (it is an outlier, weight
+    ``1 - w``), with ``w = p N(y; m, S) / (p N(y; m, S) + (1 - p) u)``. It is collapsed to the
+    Gaussian of equal mean and covariance, which keeps the filter linear in cost and inflates the
+    variance when the filter cannot tell, so it recovers quickly after a true change. An
+    implausible pass leaves the prior unchanged (``w = 0``, evidence NaN).
+    """
+    f, q = _transition(model.dim, max(dt_days, 0.0), model)
+    m_pr = f @ m
+    p_pr = f @ p @ f.T + q
+    if not plausible:
+        return m_pr, p_pr, m_pr, p_pr, 0.0, math.nan
+    s = p_pr[0, 0] + model.r
+    innov = y - m_pr[0]
+    lik_ok = math.exp(-0.5 * innov * innov / s) / math.sqrt(2.0 * math.pi * s)
+    num = model.p_ok * lik_ok
+    evidence = num + (1.0 - model.p_ok) * model.u_density
+    w = num / evidence
+    gain = p_pr[:, 0] / s
+    m_ok = m_pr + gain * innov
+    p_ok = p_pr - np.outer(gain, gain) * s
+    d = m_ok - m_pr
+    m_new = m_pr + w * d
+    p_new = w * p_ok + (1.0 - w) * p_pr + w * (1.0 - w) * np.outer(d, d)
+    return m_pr, p_pr, m_new, p_new, w, evidence
+
+
 def _run_filter(
     t_days: np.ndarray, y: np.ndarray, plausible: np.ndarray, m0: np.ndarray, model: _Model
 ) -> _FilterPass:
-    """Assumed-density Kalman filter with the impulse-outlier observation model.
-
-    At each plausible pass the exact posterior is a two-component mixture: the Kalman update
-    (the pass is the animal, weight ``w``) and the unchanged prior (it is an outlier, weight
-    ``1 - w``), with ``w = p N(y; m, S) / (p N(y; m, S) + (1 - p) u)``. It is collapsed to the
-    Gaussian of equal mean and covariance, which keeps the filter linear in cost and inflates the
-    variance when the filter cannot tell, so it recovers quickly after a true change.
-    """
+    """Assumed-density Kalman filter with the impulse-outlier observation model (see _step)."""
     n = y.size
     dim = model.dim
     m_prior = np.empty((n, dim))
@@ -264,26 +369,12 @@ def _run_filter(
     t_last = t_days[0] if n else 0.0
     log_lik = 0.0
     for k in range(n):
-        f, q = _transition(dim, max(t_days[k] - t_last, 0.0), model)
+        m_prior[k], p_prior[k], m, p, w, evidence = _step(
+            m, p, t_days[k] - t_last, y[k], bool(plausible[k]), model
+        )
         t_last = t_days[k]
-        m = f @ m
-        p = f @ p @ f.T + q
-        m_prior[k] = m
-        p_prior[k] = p
         if plausible[k]:
-            s = p[0, 0] + model.r
-            innov = y[k] - m[0]
-            lik_ok = math.exp(-0.5 * innov * innov / s) / math.sqrt(2.0 * math.pi * s)
-            num = model.p_ok * lik_ok
-            evidence = num + (1.0 - model.p_ok) * model.u_density
             log_lik += math.log(evidence)
-            w = num / evidence
-            gain = p[:, 0] / s
-            m_ok = m + gain * innov
-            p_ok = p - np.outer(gain, gain) * s
-            d = m_ok - m
-            m = m + w * d
-            p = w * p_ok + (1.0 - w) * p + w * (1.0 - w) * np.outer(d, d)
         m_post[k] = m
         p_post[k] = p
     return _FilterPass(m_prior, p_prior, m_post, p_post, log_lik)
@@ -431,7 +522,7 @@ def filter_history(
         r=obs_sd**2,
         p_ok=params.p_ok,
         u_density=1.0 / (max_kg - min_kg),
-        init_sd=params.init_sd_fraction * level,
+        init_sd=params.init_sd_kg if params.init_sd_kg is not None else params.init_sd_fraction * level,
         # A generous trend prior: up to ~1 % of the level per day either way.
         init_trend_sd=0.01 * level,
     )
@@ -441,15 +532,13 @@ def filter_history(
     # likelihood): the median of the first passes is the first candidate, but when a second
     # animal is read under this tag early on, the start that follows the animal seen most
     # often over the whole history explains far more passes and wins.
-    best: tuple[float, np.ndarray] | None = None
+    starts = []
     for c in _start_candidates(y, plausible, params.init_passes, tol=model.init_sd / 4.0):
         m0 = np.zeros(dim)
         m0[0] = c
-        ll = _run_filter(t_days, y, plausible, m0, model).log_lik
-        if best is None or ll > best[0]:
-            best = (ll, m0)
-    assert best is not None
-    m0 = best[1]
+        starts.append((_run_filter(t_days, y, plausible, m0, model).log_lik, m0))
+    # max() keeps the first of equal likelihoods: the median start on a tie.
+    m0 = max(starts, key=lambda s: s[0])[1]
     for iteration in range(params.em_iterations + 1):
         fwd = _run_filter(t_days, y, plausible, m0, model)
         m_s, p_s = _rts_smooth(t_days, fwd, model)
@@ -485,8 +574,102 @@ def filter_history(
             p_ok=model.p_ok,
             obs_sd_kg=math.sqrt(model.r),
             level_kg=level,
+            state=HistoryState(
+                t_s=float(t[order[-1]]),
+                mean=tuple(float(v) for v in fwd.m_post[-1]),
+                cov=tuple(tuple(float(v) for v in row) for row in fwd.p_post[-1]),
+                q_level_kg2_per_day=model.q_level,
+                q_trend_kg2_per_day3=model.q_trend,
+                r_kg2=model.r,
+                p_ok=model.p_ok,
+                min_kg=float(min_kg),
+                max_kg=float(max_kg),
+                outlier_threshold=params.outlier_threshold,
+            ),
         ),
     )
+
+
+def update_history(
+    state: HistoryState,
+    t_s: float | Sequence[float] | np.ndarray,
+    weight_kg: float | Sequence[float] | np.ndarray,
+) -> tuple[HistoryUpdate, HistoryState]:
+    """Run the causal filter on new passes from ``state``: live flags without a refit.
+
+    Each pass is judged from the passes before it only (the forward filter of
+    :func:`filter_history`, same model, same step), so a live system can flag a double or a zero
+    the moment it arrives; the smoothed trajectory and the fitted ``p_ok`` improve when
+    :func:`filter_history` is re-run on the whole history (e.g. nightly). Feeding passes in
+    chunks of any size gives the same result as one call with all of them.
+
+    Parameters
+    ----------
+    state : HistoryState
+        State after the previous pass (``filter_history(...).state`` or a previous return).
+    t_s : float or array_like of float, shape (n,)
+        Times of the new passes, seconds since the epoch, non-decreasing and not before
+        ``state.t_s``.
+    weight_kg : float or array_like of float, shape (n,)
+        Their weights, kg; 0, implausible and non-finite values are outliers.
+
+    Returns
+    -------
+    update : HistoryUpdate
+        Per new pass: filtered weight, sd, outlier probability, flag.
+    state : HistoryState
+        State after the last new pass (``state`` itself when there are none).
+
+    Raises
+    ------
+    ValueError
+        On shape mismatch, non-finite times, or times going backwards.
+    """
+    t = np.atleast_1d(np.asarray(t_s, dtype=float))
+    y = np.atleast_1d(np.asarray(weight_kg, dtype=float))
+    if t.ndim != 1 or y.shape != t.shape:
+        raise ValueError(
+            f"t_s and weight_kg must be scalars or 1-D of equal length, got {t.shape}, {y.shape}"
+        )
+    if not np.all(np.isfinite(t)):
+        raise ValueError("t_s must be finite")
+    if t.size and (t[0] < state.t_s or np.any(np.diff(t) < 0)):
+        raise ValueError(
+            f"passes must come in time order after the state's last pass (t_s={state.t_s!r}); "
+            "re-run filter_history to insert a late pass"
+        )
+    model = _Model(
+        dim=len(state.mean),
+        q_level=state.q_level_kg2_per_day,
+        q_trend=state.q_trend_kg2_per_day3,
+        r=state.r_kg2,
+        p_ok=state.p_ok,
+        u_density=1.0 / (state.max_kg - state.min_kg),
+        init_sd=math.nan,
+        init_trend_sd=math.nan,
+    )
+    m = np.array(state.mean)
+    p = np.array(state.cov)
+    n = t.size
+    filtered = np.empty(n)
+    filtered_sd = np.empty(n)
+    w_ok = np.empty(n)
+    t_last = state.t_s
+    for k in range(n):
+        plausible = bool(np.isfinite(y[k]) and state.min_kg <= y[k] <= state.max_kg)
+        _, _, m, p, w_ok[k], _ = _step(m, p, (t[k] - t_last) / _DAY_S, y[k], plausible, model)
+        t_last = t[k]
+        filtered[k] = m[0]
+        filtered_sd[k] = math.sqrt(p[0, 0])
+    outlier_prob = 1.0 - w_ok
+    flags = np.where(outlier_prob > state.outlier_threshold, FLAG_OUTLIER, FLAG_OK).astype(_FLAG_DTYPE)
+    new_state = dataclasses.replace(
+        state,
+        t_s=float(t_last),
+        mean=tuple(float(v) for v in m),
+        cov=tuple(tuple(float(v) for v in row) for row in p),
+    )
+    return HistoryUpdate(filtered, filtered_sd, outlier_prob, flags), new_state
 
 
 def _unsort(order: np.ndarray, res: HistoryResult) -> HistoryResult:
@@ -509,6 +692,7 @@ def _unsort(order: np.ndarray, res: HistoryResult) -> HistoryResult:
         p_ok=res.p_ok,
         obs_sd_kg=res.obs_sd_kg,
         level_kg=res.level_kg,
+        state=res.state,
     )
 
 

@@ -16,6 +16,7 @@ from services.store.history import (
     daily_weights,
     filter_history,
     trend_kg_per_day,
+    update_history,
     weight_loss_alerts,
 )
 
@@ -290,6 +291,70 @@ def test_degenerate_inputs():
 def test_params_are_validated(kwargs, match):
     with pytest.raises(ValueError, match=match):
         HistoryParams(**kwargs)
+
+
+# --- live (causal) updates ------------------------------------------------------------------
+
+FIXED = HistoryParams(
+    obs_sd_kg=9.0,
+    level_sd_kg=6.0,
+    init_sd_kg=60.0,
+    min_kg=200.0,
+    max_kg=1500.0,
+    init_passes=1,
+    em_iterations=0,
+)
+
+
+def test_live_updates_continue_the_batch_forward_filter():
+    # With every scale-dependent setting absolute and nothing fitted, the batch filter on all
+    # passes and the batch on the first 60 continued live must give the same causal estimates.
+    t, y, _, _ = _synthetic(2)
+    full = filter_history(t, y, FIXED)
+    part = filter_history(t[:60], y[:60], FIXED)
+    upd, state = update_history(part.state, t[60:], y[60:])
+    np.testing.assert_allclose(upd.filtered_kg, full.filtered_kg[60:], rtol=1e-12)
+    np.testing.assert_allclose(upd.filtered_sd_kg, full.filtered_sd_kg[60:], rtol=1e-12)
+    assert state.t_s == full.state.t_s and state.r_kg2 == full.state.r_kg2
+    np.testing.assert_allclose(state.mean, full.state.mean, rtol=1e-12)
+    np.testing.assert_allclose(state.cov, full.state.cov, rtol=1e-12)
+
+
+@settings(max_examples=30, deadline=None, derandomize=True)
+@given(cuts=st.lists(st.integers(0, 120), max_size=6), trend=st.booleans())
+def test_live_updates_in_chunks_equal_one_call(cuts, trend):
+    t, y, _, _ = _synthetic(4)
+    start = filter_history(t[:20], y[:20], HistoryParams(trend=trend)).state
+    t_new, y_new = t[20:], y[20:]
+    whole, end_whole = update_history(start, t_new, y_new)
+    bounds = [0, *sorted(c for c in cuts if c <= t_new.size), t_new.size]
+    state, parts = start, []
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        upd, state = update_history(state, t_new[a:b], y_new[a:b])
+        parts.append(upd)
+    np.testing.assert_array_equal(np.concatenate([u.filtered_kg for u in parts]), whole.filtered_kg)
+    np.testing.assert_array_equal(np.concatenate([u.outlier_prob for u in parts]), whole.outlier_prob)
+    assert state == end_whole
+
+
+def test_live_update_flags_a_zero_and_a_double_on_arrival():
+    t, y, truth, _ = _synthetic(6)
+    state = filter_history(t, y).state
+    now = state.t_s
+    upd, new_state = update_history(state, [now + 3600, now + 7200, now + 10800], [0.0, 1250.0, 627.0])
+    assert list(upd.flags) == ["outlier", "outlier", "ok"]
+    assert upd.outlier_prob[0] == 1.0 and upd.outlier_prob[1] > 0.99 and upd.outlier_prob[2] < 0.1
+    # The outliers did not move the estimate; the good pass moved it a little towards itself.
+    assert upd.filtered_kg[0] == upd.filtered_kg[1] == pytest.approx(state.level_kg, abs=0.5)
+    assert state.level_kg < new_state.level_kg < 627.0 or 627.0 < new_state.level_kg < state.level_kg
+    assert abs(new_state.level_kg - truth[-1]) < 15
+    one, same = update_history(state, now + 3600, 0.0)
+    assert one.flags.shape == (1,) and one.filtered_kg[0] == upd.filtered_kg[0]
+    none, unchanged = update_history(state, [], [])
+    assert none.flags.shape == (0,) and unchanged == state
+    with pytest.raises(ValueError, match="time order"):
+        update_history(state, now - 1.0, 600.0)
+    assert filter_history(T0 + np.arange(3.0), np.zeros(3)).state is None
 
 
 # --- daily weights, trend, alerts -------------------------------------------------------------
