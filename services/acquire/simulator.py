@@ -39,8 +39,11 @@ speed, so the summed force oscillates more the faster the cow walks (thesis §4.
 
     beta(v) = clip(duty_at_rest - duty_per_m_s * v, duty_min, 0.95)
     q(v)    = shape_q_at_rest + shape_q_per_m_s * v
-    S(v)    = stride_length_at_rest_m + stride_length_per_m_s * v     (stride length, m)
-    T(v)    = S(v) / v                                                 (stride period, s)
+    S(v)    = (stride_length_at_rest_m + stride_length_per_m_s * v) * (1 + sd * z)
+    T(v)    = S(v) / v                                     (stride length m, period s)
+
+where ``sd = stride_length_sd_frac`` and ``z`` is a per-cow standard normal clipped to +-2 (a
+perfectly periodic gait would quantise the alone durations to a few values).
 
 While a cow stands still every leg that is on the platform carries its static share
 (``share_j m``) plus a slow weight-shifting sway; the change from the frozen walking force to the
@@ -63,13 +66,25 @@ before the previous cow has left, in one of the four sequences of thesis §5.2 c
 
     "2-2+1-1+1-1-2", "2-2+1-1+1-1+2-2", "2-1-1+1-1-2", "2-1-1+1-1+2-2"
 
-A following cow walks no faster than the one in front (``follower_speed_ratio_min``-1 of her
+A following cow walks no faster than the one in front (``follower_speed_ratio_min``-1 times her
 speed) and keeps at least ``min_gap_m`` between her front hooves and the leader's hind hooves, so
-at most two cows touch the platform at once.  With probability ``p_unweighable`` she follows so
-tightly (``tight_gap_m``) that she steps on before the leader carries her whole weight, so the
-leader is never alone with four legs (her ``alone_full_s`` is empty).  Independently a cow walking
-alone may stop on the platform (``p_stop``, ``stop_min_s``-``stop_max_s`` standing with all four
-legs on) or step on with her front legs and back off before crossing (``p_backoff``).
+at most two cows touch the platform at once; the first cow of a group, and a cow after one that
+stopped or backed off, never crowds.  The follower's gait is sampled and her start time drawn
+uniformly among the times that give the chosen sequence (the event order is linear in it); when
+no sampled gait allows the sequence she follows after an empty gap instead.
+
+With probability ``p_unweighable`` she follows so tightly that she steps on before the leader
+carries her whole weight, so the leader is never alone with four legs (her ``alone_full_s`` is
+empty).  The thesis's scale was built to prevent this (§4.1: "there was always a moment when each
+cow was alone"), and with hooves in single file it cannot happen, so the tailgater is a heifer
+pushing her chest into the leader's rump with her front hooves stepping between the leader's hind
+ones: only the shoulder-to-hip gap ``tight_gap_m`` is kept, and she does not overtake (the leader
+leaves before the follower's own whole-weight time ends).  Her stage string then starts
+``"1-1+1-2+1-..."``.
+
+Independently a cow that does not crowd may stop on the platform (``p_stop``,
+``stop_min_s``-``stop_max_s`` standing with all four legs on) or step on with her front legs and
+back off before crossing (``p_backoff``).
 
 **RFID.**  The ear tag is ``head_offset_m`` ahead of the front hooves; it is read when it passes
 the antenna at ``antenna_x_m`` (about mid-platform, i.e. when her front legs are on, thesis §4.1),
@@ -78,7 +93,17 @@ probability ``p_missed_read``; with probability ``p_repeated_read`` it is repeat
 more times, each ``repeat_delay_min_s``-``repeat_delay_max_s`` after the previous read.
 
 **Truth.**  ``alone_full_s`` is computed exactly from the leg on/off times and the warp, never from
-the signal: the cow's whole-weight intervals minus every other cow's touching intervals.
+the signal: the cow's whole-weight intervals minus every other cow's touching intervals.  Inside
+it every hoof on the ground is on the platform, so the force is the sum of her four leg forces and
+its average over whole strides is her weight.  It starts while the last hind hoof swings from the
+floor onto the platform and ends when the first front hoof lands beyond it, so it is up to
+``2 S (1 - beta)`` longer than "every leg's current placement is on the platform".
+
+Measured with the defaults (``tests/acquire/test_simulator.py``; seeds 0-9): a 762 kg cow reads
+about 732-778 kg at 0.2 m/s and 640-900 kg at 0.7-0.8 m/s (thesis §4.3: 725-775 and 630-865);
+the whole-stride mean while alone is within 0.05 % of the weight (noise, drift, heel strikes and
+ringing included); alone with four legs lasts 2.6-5.1 s (median 3.8 s) at 0.2 m/s and
+0.5-1.1 s (median 0.9 s) at 1.0 m/s; a 24 h session (1152 cows at 100 Hz) takes about 3 s.
 
 All times in :class:`CowTruth` and :class:`SimSession` are seconds from sample 0 unless named
 ``*_ns``.  Randomness comes only from ``np.random.default_rng(seed)``: same seed, same output.
@@ -121,7 +146,6 @@ CROWDED_SEQUENCES: tuple[str, ...] = (
 # Lateral-sequence walk: touchdown phase of LH, LF, RH, RF as a fraction of the stride.
 _PHASES = np.array([0.0, 0.25, 0.5, 0.75])
 _IS_FRONT = np.array([False, True, False, True])
-_KINDS = ("single", "crowded", "unweighable", "stop", "backoff")
 
 
 def _check(cond: bool, msg: str) -> None:
@@ -401,6 +425,10 @@ class CowTruth:
         Her walking speed, m/s.
     tag_read_times_s : tuple of float
         Times at which the reader reported her tag, s; empty when missed, 2+ when repeated.
+    stride_period_s : float
+        Her stride period ``T`` while walking, s.  The summed leg force repeats every ``T / 2``
+        (the two front and the two hind legs are half a stride apart), so the gait's
+        fundamental in the force is ``2 / T`` Hz.
 
     """
 
@@ -413,6 +441,7 @@ class CowTruth:
     sequence: str | None
     speed_m_s: float
     tag_read_times_s: tuple[float, ...]
+    stride_period_s: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -765,15 +794,6 @@ def _stage_sequence(a: _Cow, b: _Cow) -> str:
     return "-".join(tok)
 
 
-def _alone_start(cows: list[_Cow]) -> float:
-    """Start of the last cow's alone whole-weight time given the cows before her."""
-    c = cows[-1]
-    full = c.full
-    others = [iv for o in cows[-3:-1] for iv in o.touching]
-    alone = _subtract(full, others)
-    return alone[0][0] if alone else math.inf
-
-
 def _schedule_follower(
     cows: list[_Cow], tag: str, weight: float, v_lead: float, target: str,
     p: SimParams, rng: np.random.Generator, tries: int = 200,
@@ -956,6 +976,7 @@ def _finish(cows: list[_Cow], p: SimParams, rng: np.random.Generator, t0_ns: int
             tag=c.tag, weight_kg=c.gait.weight_kg, t_on_s=float(tch[0][0]),
             t_off_s=float(tch[-1][1]), alone_full_s=alone, kind=kind, sequence=c.sequence,
             speed_m_s=c.gait.v, tag_read_times_s=tuple(float(x) for x in c.reads),
+            stride_period_s=c.gait.period,
         ))
         reads += [(x, c.tag) for x in c.reads]
     reads.sort()

@@ -102,12 +102,11 @@ def test_given_herd_is_cycled_and_weights_are_truth():
 def test_whole_stride_average_while_alone_equals_weight(speed):
     # Alexander's model: the vertical force averaged over a whole stride is the body weight
     # (thesis §2.2).  Default noise, drift, heel strikes and ringing stay in.
-    p = SimParams(stride_length_sd_frac=0.0)
-    period = stride_period_s(speed, p)
     checked = 0
-    for seed in range(8):
-        s = simulate_crossing(seed, 700.0, speed, p)
+    for seed in range(16):
+        s = simulate_crossing(seed, 700.0, speed)
         ((a, b),) = s.cows[0].alone_full_s
+        period = s.cows[0].stride_period_s
         n = int((b - a) // period)
         if n == 0:
             continue
@@ -115,6 +114,21 @@ def test_whole_stride_average_while_alone_equals_weight(speed):
         assert abs(mean - 700.0) < 0.01 * 700.0, (seed, mean)
         checked += 1
     assert checked >= 3
+
+
+def test_stride_period_truth_follows_the_gait_law():
+    p = SimParams(stride_length_sd_frac=0.0)
+    for speed in (0.2, 0.6, 1.0):
+        s = simulate_crossing(0, 650.0, speed, p)
+        assert s.cows[0].stride_period_s == pytest.approx(stride_period_s(speed, p))
+    # a whole-stride mean is exact only with the right period: a wrong one (x 0.8) is off
+    s = simulate_crossing(4, 700.0, 0.25, SimParams(noise_kg=0.0))
+    ((a, b),) = s.cows[0].alone_full_s
+    period = s.cows[0].stride_period_s
+    exact = _window(s, a, a + period).mean()
+    wrong = _window(s, a, a + 0.8 * period).mean()
+    assert abs(exact - 700.0) < 0.002 * 700.0
+    assert abs(wrong - 700.0) > abs(exact - 700.0)
 
 
 def test_force_oscillation_grows_with_speed_as_in_thesis_fig_4_8():
@@ -266,19 +280,24 @@ def test_all_four_crowded_sequences_occur_and_match_the_truth(crowd):
     seen = collections.Counter()
     for lead, foll in zip(by_tag_order, by_tag_order[1:], strict=False):
         seq = foll.sequence
-        if seq is None or foll.kind == "unweighable" or lead.kind == "unweighable":
+        if seq is None:
             continue
-        if seq not in CROWDED_SEQUENCES:
+        if lead.kind == "unweighable":
+            # the follower tailgated her: she stepped on before the leader had her whole weight on
+            assert seq.startswith("1-1+1-2+1")
             continue
+        assert seq in CROWDED_SEQUENCES
         seen[seq] += 1
         lead_end = lead.alone_full_s[-1][1]
-        foll_start = foll.alone_full_s[0][0]
         assert foll.t_on_s < lead.t_off_s  # stepped on before the leader left
         if seq.startswith("2-2+1"):
             # she stepped on while the leader was alone on four legs: that ended the leader's window
             assert foll.t_on_s == pytest.approx(lead_end)
         else:
             assert foll.t_on_s > lead_end
+        if not foll.alone_full_s:
+            continue  # the next cow tailgated her
+        foll_start = foll.alone_full_s[0][0]
         if seq.endswith("1+2-2"):
             # she carried her whole weight before the leader left: her window starts at the exit
             assert foll_start == pytest.approx(lead.t_off_s)
