@@ -148,6 +148,26 @@ class SerialSource:
         Bytes without a valid frame before the ``garbage`` state (> 0).
     backoff_initial_s, backoff_max_s : float
         Reopen delays, s: doubling from the first to the second (0 < initial <= max).
+
+    Attributes
+    ----------
+    state : str or None
+        Current state (None before the first event).
+    opens : int
+        Successful opens of the port so far (a test waits for the first before writing,
+        because ``open()`` discards input already waiting).
+    reconnects : int
+        ``opens - 1`` once opened: reopens after a fault or a long silence.
+    bytes_in : int
+        Bytes read so far.
+
+    Examples
+    --------
+    >>> src = SerialSource("socket://127.0.0.1:4001", make_parser("ad"),
+    ...                    rate=RateEstimator(100.0))               # doctest: +SKIP
+    >>> for item in src.events(stop):                             # doctest: +SKIP
+    ...     if isinstance(item, Stamped):
+    ...         publish(item.t_ns, item.value.weight_kg)
     """
 
     def __init__(
