@@ -1,0 +1,496 @@
+"""``walkweigh view``: the Rerun picture of the bus, live or from a recording.
+
+Live, it subscribes to one scale's keys and logs each message as it comes (``shared/viz.py``).
+Given ``REC.mcap`` it reads the whole file, groups the messages by key and logs them in bulk
+(``send_columns``), so a day of one scale converts in seconds; a recording of raw samples
+and tag reads only (``walkweigh import-csv``, an acquire-only replay) is first segmented and
+weighed with the offline pipeline's cores, so it gives the same picture as a full one.
+
+Sinks: ``--save FILE.rrd``; ``--web`` (the web viewer served on 127.0.0.1 only, by the
+``rerun`` binary shipped in the wheel — the SDK's own servers bind 0.0.0.0); otherwise the
+native viewer when a display is there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import queue
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import urllib.parse
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+
+from shared import bus
+from shared import messages as m
+from shared.config import Settings
+from shared.keys import KEYS, key_for_topic
+from shared.recording import ReadReport, read_records
+from shared.service import add_common_args, settings_from_args, setup_logging, stop_on_signals
+from shared.viz import ScalePaths, Viz, blueprint, paths_for_key
+
+log = logging.getLogger("walkweigh.view")
+
+APPLICATION_ID = "walkweigh"
+#: Keys the viewer subscribes to (``shared/keys.py`` lists "view" among their consumers).
+VIEW_KEYS = ("samples", "tags", "trace", "crossings", "weights", "health")
+
+
+# --------------------------------------------------------------------------- the rerun binary
+
+def rerun_binary() -> str:
+    """Path of the ``rerun`` binary shipped in the wheel.
+
+    Started directly, not through the ``rerun`` wrapper script, which does not pass SIGTERM on
+    (``STACK-NOTES.md``).
+    """
+    import rerun_cli
+
+    path = Path(rerun_cli.__file__).parent / "rerun"
+    if not path.is_file():
+        raise ValueError(f"the rerun binary is missing from the rerun-sdk wheel ({path})")
+    return str(path)
+
+
+def free_loopback_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _wait_listening(port: int, proc: subprocess.Popen, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise ValueError(f"the rerun viewer exited at start (code {proc.returncode})")
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return
+        except OSError:
+            time.sleep(0.05)
+    raise ValueError(f"the rerun viewer did not listen on 127.0.0.1:{port} within {timeout_s:.0f} s")
+
+
+@dataclass
+class RerunServer:
+    """A ``rerun`` process this command started, and where to reach it.
+
+    Attributes
+    ----------
+    proc : subprocess.Popen
+        The binary's process.
+    grpc_url : str
+        ``rerun+http://127.0.0.1:PORT/proxy``: where the SDK logs to.
+    web_url : str
+        Address of the web viewer (empty for the native viewer).
+    """
+
+    proc: subprocess.Popen
+    grpc_url: str
+    web_url: str = ""
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Terminate the process (SIGTERM, then SIGKILL)."""
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+def start_rerun(web: bool, environ: Mapping[str, str] | None = None,
+                grpc_port: int | None = None, web_port: int | None = None,
+                timeout_s: float = 20.0) -> RerunServer:
+    """Start the web viewer server (``web``) or the native viewer, listening on 127.0.0.1 only.
+
+    Raises
+    ------
+    ValueError
+        The binary is missing, exits at start, or does not listen in time.
+    """
+    grpc_port = grpc_port or free_loopback_port()
+    argv = [rerun_binary(), "--bind", "127.0.0.1", "--port", str(grpc_port)]
+    web_url = ""
+    if web:
+        web_port = web_port or free_loopback_port()
+        argv += ["--serve-web", "--web-viewer-port", str(web_port)]
+    else:
+        argv += ["--hide-welcome-screen"]
+    env = dict(os.environ if environ is None else environ)
+    proc = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL if web else None)
+    grpc_url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
+    server = RerunServer(proc, grpc_url)
+    try:
+        _wait_listening(grpc_port, proc, timeout_s)
+        if web:
+            assert web_port is not None
+            _wait_listening(web_port, proc, timeout_s)
+            web_url = f"http://127.0.0.1:{web_port}/?url={urllib.parse.quote(grpc_url, safe='')}"
+    except ValueError:
+        server.stop()
+        raise
+    server.web_url = web_url
+    return server
+
+
+def start_viewer_process(view_args: Sequence[str], environ: Mapping[str, str] | None = None,
+                         **popen: object) -> subprocess.Popen:
+    """Start ``walkweigh view <view_args>`` as a child process (what ``walkweigh up --view`` runs).
+
+    E.g. ``start_viewer_process(["--connect", hub, "--farm", farm, "--scale-name", scale,
+    "--web"])``. Stop it with SIGTERM: it then closes its sink and its own ``rerun`` process.
+
+    Parameters
+    ----------
+    view_args : sequence of str
+        Arguments of ``walkweigh view``.
+    environ : mapping, optional
+        Environment of the child (default: this process's).
+    **popen
+        Passed to :class:`subprocess.Popen` (e.g. ``stdout=``).
+    """
+    env = dict(os.environ if environ is None else environ)
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return subprocess.Popen([sys.executable, "-m", "services.view", *view_args], env=env,
+                            stdin=subprocess.DEVNULL, **popen)  # type: ignore[call-overload]
+
+
+def has_display(environ: Mapping[str, str]) -> bool:
+    """Whether a native window can be opened."""
+    return bool(environ.get("DISPLAY") or environ.get("WAYLAND_DISPLAY"))
+
+
+# --------------------------------------------------------------------------- recordings
+
+@dataclass
+class FileContents:
+    """The messages of a recording, grouped by key, decoded.
+
+    Attributes
+    ----------
+    by_key : dict[str, list[Message]]
+        Messages per key expression, in file order.
+    rejected : int
+        Messages that did not decode, or of unknown schemas.
+    truncated : bool
+        The file had no footer; its complete chunks were read.
+    """
+
+    by_key: dict[str, list[m.Message]] = field(default_factory=dict)
+    rejected: int = 0
+    truncated: bool = False
+
+    def of(self, name: str) -> list[tuple[str, list[m.Message]]]:
+        """``(key, messages)`` pairs whose key belongs to ``KEYS[name]``."""
+        return [(k, v) for k, v in self.by_key.items()
+                if (entry := key_for_topic(k)) is not None and entry.name == name]
+
+    def counts(self) -> dict[str, int]:
+        """Messages per key name."""
+        out: dict[str, int] = {}
+        for k, v in self.by_key.items():
+            entry = key_for_topic(k)
+            if entry is not None:
+                out[entry.name] = out.get(entry.name, 0) + len(v)
+        return out
+
+
+def read_file(path: str | Path) -> FileContents:
+    """Read and decode every walkweigh message of an MCAP recording.
+
+    Raises
+    ------
+    ValueError
+        The file is not an MCAP file.
+    """
+    out = FileContents()
+    report = ReadReport()
+    decoders: dict[str, type[m.Message]] = dict(m.BY_SCHEMA)
+    for rec in read_records(path, report=report):
+        kind = decoders.get(rec.schema)
+        if kind is None or key_for_topic(rec.topic) is None:
+            out.rejected += 1
+            continue
+        try:
+            msg = m.decode(kind, rec.data)
+        except Exception as exc:  # noqa: BLE001 - a bad message is counted, logged, skipped
+            out.rejected += 1
+            log.debug("skipping a bad %s message on %s: %s", rec.schema, rec.topic, exc)
+            continue
+        out.by_key.setdefault(rec.topic, []).append(msg)
+    out.truncated = report.truncated
+    if report.truncated:
+        log.warning("%s was truncated (%s): showing what was readable", path, report.error)
+    return out
+
+
+def derive(contents: FileContents, settings: Settings, herd: Mapping[str, float]) -> int:
+    """Segment and weigh the raw samples and tags of a recording that has no crossings.
+
+    Adds crossings, detector traces and weights (as the services would have published them)
+    to ``contents``, for the first scale found; returns the number of crossings.
+    """
+    from services.estimate.weigh import resolve_method, weigh
+    from services.segment.service import crossing_message
+    from services.segment.stream import SegmentStream
+
+    samples = contents.of("samples")
+    if not samples:
+        return 0
+    s_key, batches = samples[0]
+    p = paths_for_key(s_key)
+    tags = [r for k, v in contents.of("tags") if paths_for_key(k) == p for r in v]
+    events: list[tuple[int, int, m.Message]] = []
+    for n, b in enumerate(batches):
+        assert isinstance(b, m.SampleBatch)
+        if b.sample_t_ns:
+            events.append((b.sample_t_ns[-1], n, b))
+    events += [(r.t_ns, len(events) + n, r) for n, r in enumerate(tags)]
+    events.sort(key=lambda e: (e[0], e[1]))
+    method = resolve_method(settings.estimate.method)
+    seg = settings.segment
+    stream = SegmentStream(seg.min_alone_s, seg.long_crossing_s, herd.get)
+    crossings: list[m.Message] = []
+    traces: list[m.Message] = []
+    weights: list[m.Message] = []
+
+    def collect(found: list) -> None:
+        for c in found:
+            msg = crossing_message(c, p.scale, len(crossings))
+            crossings.append(msg)
+            est = weigh(np.asarray(c.samples_kg), c.rate_hz, c.status, method)
+            weights.append(m.Weight(seq=len(weights), t_ns=msg.t_ns, scale=p.scale,
+                                    crossing_index=msg.index, tag=msg.tag, weight_kg=est.weight_kg,
+                                    uncertainty_kg=est.uncertainty_kg, status=est.status,
+                                    method=est.method, crowded=msg.crowded))
+        if stream.segmenter is not None:
+            t, filt, det = stream.segmenter.drain_trace()
+            tr = stream.segmenter.drain_transients()
+            if len(t):
+                traces.append(m.DetectorTrace(
+                    seq=len(traces), t_ns=int(t[0]), scale=p.scale, sample_t_ns=t.tolist(),
+                    filtered_kg=np.asarray(filt, dtype=float).tolist(),
+                    detector=np.asarray(det, dtype=float).tolist(),
+                    transients_t_ns=np.asarray(tr, dtype=np.int64).tolist()))
+
+    for _, _, msg in events:
+        if isinstance(msg, m.SampleBatch):
+            collect(stream.samples(np.asarray(msg.sample_t_ns, dtype=np.int64),
+                                   np.asarray(msg.force_kg, dtype=np.float64), msg.rate_hz))
+        elif isinstance(msg, m.TagRead):
+            collect(stream.tag(msg.t_ns, msg.tag))
+    collect(stream.flush())
+    contents.by_key[p.key("crossings")] = crossings
+    contents.by_key[p.key("trace")] = traces
+    contents.by_key[p.key("weights")] = weights
+    return len(crossings)
+
+
+def focus_window(contents: FileContents, margin_s: float = 4.0) -> tuple[int, int] | None:
+    """The first crowded crossing's section (with a margin), else the first crossing's; ns."""
+    crossings = [c for _, v in contents.of("crossings") for c in v if isinstance(c, m.Crossing)]
+    if not crossings:
+        return None
+    crowded = [c for c in crossings if c.crowded]
+    c = min(crowded or crossings, key=lambda c: c.t_on_ns)
+    margin = int(margin_s * 1e9)
+    return c.t_on_ns - margin, c.t_off_ns + margin
+
+
+def scales_of(keys: Iterable[str]) -> list[ScalePaths]:
+    """The distinct scales of some key expressions, in first-seen order."""
+    out: list[ScalePaths] = []
+    for k in keys:
+        p = paths_for_key(k)
+        if p not in out:
+            out.append(p)
+    return out
+
+
+#: Logging order: the samples first, so the plots' ranges are set by the raw force.
+_ORDER = ("samples", "trace", "tags", "crossings", "weights", "health")
+
+
+def log_contents(viz: Viz, contents: FileContents) -> dict[str, int]:
+    """Log every message of a recording in bulk; return the messages logged per key name."""
+    for name in _ORDER:
+        for key, msgs in contents.of(name):
+            viz.log_many(key, msgs)
+    return contents.counts()
+
+
+# --------------------------------------------------------------------------- live
+
+def view_live(session, settings: Settings, viz: Viz, stop: threading.Event,
+              ready: threading.Event | None = None) -> int:
+    """Log every message of one scale's keys until ``stop`` is set; return messages logged.
+
+    Zenoh callbacks only enqueue; this thread logs, so the viewer state sees one ordered stream.
+    """
+    b = settings.bus
+    inbox: queue.Queue[tuple[str, m.Message]] = queue.Queue(maxsize=100_000)
+
+    def enqueue(key: str, msg: m.Message) -> None:
+        try:
+            inbox.put_nowait((key, msg))
+        except queue.Full:
+            log.warning("viewer queue full: dropped a message on %s", key)
+
+    subs = []
+    for name in VIEW_KEYS:
+        fields = {"service": "*"} if name == "health" else {}
+        subs.append(bus.subscribe(session, KEYS[name].expr(b.farm, b.scale, **fields),
+                                  KEYS[name].message, enqueue))
+    if ready is not None:
+        ready.set()
+    n = 0
+    try:
+        while True:
+            try:
+                key, msg = inbox.get(timeout=0.1)
+            except queue.Empty:
+                if stop.is_set():
+                    break
+                continue
+            # Whatever else is waiting on the same key goes in the same call.
+            group = [msg]
+            while len(group) < 1000:
+                try:
+                    k2, m2 = inbox.get_nowait()
+                except queue.Empty:
+                    break
+                if k2 != key or type(m2) is not type(msg):
+                    viz.log_many(key, group)
+                    n += len(group)
+                    key, msg, group = k2, m2, [m2]
+                else:
+                    group.append(m2)
+            viz.log_many(key, group)
+            n += len(group)
+    finally:
+        for s in subs:
+            s.undeclare()
+    return n
+
+
+# --------------------------------------------------------------------------- command
+
+def _open_sink(args: argparse.Namespace, rec: rr.RecordingStream, bp, environ: Mapping[str, str]
+               ) -> RerunServer | None:
+    if args.save:
+        rec.save(args.save, default_blueprint=bp)
+        return None
+    if args.web or has_display(environ):
+        server = start_rerun(bool(args.web), environ)
+        rec.connect_grpc(server.grpc_url, default_blueprint=bp)
+        if server.web_url:
+            print(f"web viewer: {server.web_url}", flush=True)
+        return server
+    raise ValueError("no display for the native viewer: use --save FILE.rrd or --web")
+
+
+def run(args: argparse.Namespace, environ: Mapping[str, str]) -> int:
+    """``walkweigh view [REC.mcap]``."""
+    settings = settings_from_args(args, environ)
+    setup_logging(settings.log_level, "view", args.log_json)
+    stop = stop_on_signals()
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=args.recording_id)
+    viz = Viz(rec)
+    server: RerunServer | None = None
+    try:
+        if args.recording:
+            if not Path(args.recording).is_file():
+                raise ValueError(f"{args.recording} does not exist")
+            t0 = time.perf_counter()
+            contents = read_file(args.recording)
+            if not contents.of("crossings") and not args.raw_only:
+                herd: dict[str, float] = {}
+                if args.herd:
+                    from services.store.db import read_herd_csv
+
+                    herd, _ = read_herd_csv(args.herd)
+                n = derive(contents, settings, herd)
+                log.info("%s has no crossings: segmented and weighed it (%d crossings)",
+                         args.recording, n)
+            scales = scales_of(contents.by_key) or [ScalePaths(settings.bus.farm, settings.bus.scale)]
+            bp = blueprint(scales, focus_window(contents))
+            server = _open_sink(args, rec, bp, environ)
+            counts = log_contents(viz, contents)
+            rec.flush()
+            summary = ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
+            print(f"{args.recording}: logged {summary} in {time.perf_counter() - t0:.1f} s",
+                  file=sys.stderr)
+            if server is not None:
+                print("serving until Ctrl-C", file=sys.stderr)
+                while not stop.wait(0.5) and server.proc.poll() is None:
+                    pass
+        else:
+            bp = blueprint([ScalePaths(settings.bus.farm, settings.bus.scale)], live=True)
+            server = _open_sink(args, rec, bp, environ)
+            if args.duration is not None:
+                threading.Timer(args.duration, stop.set).start()
+            with bus.open_session(settings.bus) as session:
+                n = view_live(session, settings, viz, stop)
+            print(f"logged {n} messages", file=sys.stderr)
+        rec.flush()
+    finally:
+        rec.disconnect()
+        # A native viewer is the user's window and stays open; a web server has no use
+        # once this command ends.
+        if server is not None and args.web:
+            server.stop()
+    return 0
+
+
+def add_parsers(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``walkweigh view`` to the ``walkweigh`` parser."""
+    p = subparsers.add_parser(
+        "view", help="show the bus (or a recording) in the Rerun viewer",
+        description="Log the force, detector, crossings, RFID reads and weights of one scale to "
+                    "Rerun: live from the bus, or from REC.mcap in bulk. Sink: --save FILE.rrd, "
+                    "--web (web viewer on 127.0.0.1), else the native viewer.")
+    add_common_args(p)
+    p.add_argument("recording", nargs="?", help="MCAP recording (default: live from the bus)")
+    p.add_argument("--save", metavar="FILE.rrd", help="write an .rrd file instead of showing")
+    p.add_argument("--web", action="store_true",
+                   help="serve the web viewer on 127.0.0.1 and print its address")
+    p.add_argument("--duration", type=float, help="live: stop after this many seconds")
+    p.add_argument("--herd", help="HERD.csv (tag,reference_weight_kg) to segment a raw recording")
+    p.add_argument("--raw-only", action="store_true",
+                   help="a recording without crossings: show its samples and tags only")
+    p.add_argument("--recording-id", help="Rerun recording id (default: random)")
+    p.set_defaults(func=run)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m services.view``: the same as ``walkweigh view``."""
+    from shared.service import environ
+
+    parser = argparse.ArgumentParser(prog="walkweigh")
+    sub = parser.add_subparsers(dest="command")
+    add_parsers(sub)
+    args = parser.parse_args(["view", *(sys.argv[1:] if argv is None else argv)])
+    try:
+        return int(args.func(args, environ()))
+    except ValueError as exc:
+        print(f"walkweigh view: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    signal.signal(signal.SIGPIPE, signal.SIG_DFL)
+    sys.exit(main())
