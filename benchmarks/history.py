@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from services.store.history import daily_weights, filter_history
-from services.store.weighings_csv import read_weighings_csv
+from services.store.weighings_csv import group_by_tag, read_weighings_csv
 
 DATA_SETS = ("spring1", "merinos1", "merinos2", "lambs")
 DAY = 86400.0
@@ -36,10 +36,7 @@ def load(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     records, report = read_weighings_csv(path, tag_col="IDE", weight_col="Poids", time_col="Day")
     if report.n_rejected:
         print("  import:", report.summary())
-    by_tag: dict[str, list[tuple[float, float]]] = {}
-    for r in records:
-        by_tag.setdefault(r.tag, []).append((r.t_ns / 1e9, r.weight_kg))
-    return {tag: (np.array(v)[:, 0], np.array(v)[:, 1]) for tag, v in by_tag.items()}
+    return group_by_tag(records)
 
 
 def main() -> None:

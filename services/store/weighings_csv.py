@@ -19,7 +19,9 @@ import os
 from dataclasses import dataclass, field
 from decimal import Decimal, InvalidOperation
 
-__all__ = ["ImportReport", "PassRecord", "RowRejection", "read_weighings_csv"]
+import numpy as np
+
+__all__ = ["ImportReport", "PassRecord", "RowRejection", "group_by_tag", "read_weighings_csv"]
 
 _NS_PER_S = 1_000_000_000
 _EPOCH = _dt.datetime(1970, 1, 1, tzinfo=_dt.UTC)
@@ -226,3 +228,29 @@ def read_weighings_csv(
         rejections=tuple(rejections),
     )
     return records, report
+
+
+def group_by_tag(records: list[PassRecord]) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Per-animal arrays for :func:`services.store.history.filter_history`.
+
+    Parameters
+    ----------
+    records : list of PassRecord
+        Imported passes, any order, any number of tags.
+
+    Returns
+    -------
+    dict of str to (ndarray, ndarray)
+        For each tag, in order of first appearance: pass times in seconds since the epoch
+        (float64, shape (n,)) and weights in kg (shape (n,)), in file order.
+    """
+    by_tag: dict[str, list[PassRecord]] = {}
+    for r in records:
+        by_tag.setdefault(r.tag, []).append(r)
+    return {
+        tag: (
+            np.array([r.t_ns for r in recs], dtype=np.int64) / 1e9,
+            np.array([r.weight_kg for r in recs], dtype=float),
+        )
+        for tag, recs in by_tag.items()
+    }

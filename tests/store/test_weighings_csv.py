@@ -2,9 +2,10 @@ import csv
 import datetime as dt
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from services.store.weighings_csv import MAX_REASONS, PassRecord, read_weighings_csv
+from services.store.weighings_csv import MAX_REASONS, PassRecord, group_by_tag, read_weighings_csv
 
 KFINO = Path("/work/shared/data/kfino")
 KFINO_COLS = dict(tag_col="IDE", weight_col="Poids", time_col="Day")
@@ -128,3 +129,14 @@ def test_custom_delimiter_and_quoted_multiline_field_counts_as_one_row(tmp_path)
     records, report = read_weighings_csv(p, delimiter=";")
     assert [(r.tag, r.source_row) for r in records] == [("A", 2), ("B", 3)]
     assert report.n_rejected == 0
+
+
+def test_group_by_tag_gives_per_animal_arrays():
+    records, _ = read_weighings_csv(KFINO / "lambs.csv", **KFINO_COLS)
+    groups = group_by_tag(records)
+    assert list(groups) == ["250017033503030", "250017033503074", "250017033503092", "250017033503096"]
+    assert [g[0].size for g in groups.values()] == [101, 416, 213, 566]
+    t, w = groups["250017033503030"]
+    assert t[0] == 1611837360.0 and w[0] == 53.0
+    assert t.dtype == np.float64 and np.all(np.diff(t) >= 0)
+    assert group_by_tag([]) == {}
