@@ -32,7 +32,7 @@ import serial
 from services.acquire.frames import FORMATS, Reading, format_frame
 from services.acquire.rfid import TAG_STYLES, format_tag
 
-__all__ = ["PlayStats", "PtyPort", "SocketPort", "play", "serve_socket"]
+__all__ = ["PlayStats", "PtyPort", "SocketPort", "open_port", "play", "serve_socket"]
 
 
 class PtyPort:
@@ -196,6 +196,36 @@ def serve_socket(host: str = "127.0.0.1", port: int = 0, send_timeout_s: float =
         Running server; ``close()`` it (or use ``with``).
     """
     return SocketPort(host, port, send_timeout_s)
+
+
+def open_port(spec: str) -> PtyPort | SocketPort | str:
+    """Make an emulator port from a command-line style spec.
+
+    Parameters
+    ----------
+    spec : str
+        ``pty`` (a new pseudo-terminal; print its ``.url`` for the reader), ``tcp:PORT`` (a
+        loopback server, ``tcp:0`` for a free port), or any other string: a pyserial URL of a
+        real port that ``play`` opens itself.
+
+    Returns
+    -------
+    PtyPort, SocketPort or str
+        What ``play`` takes as ``scale_port`` / ``rfid_port``.
+
+    Raises
+    ------
+    ValueError
+        ``tcp:`` followed by something other than a port number in [0, 65535].
+    """
+    if spec == "pty":
+        return PtyPort()
+    if spec.startswith("tcp:"):
+        text = spec[4:]
+        if not text.isdigit() or int(text) > 65535:
+            raise ValueError(f"expected tcp:PORT with PORT in [0, 65535], got {spec!r}")
+        return serve_socket("127.0.0.1", int(text))
+    return spec
 
 
 class _SerialWriter:

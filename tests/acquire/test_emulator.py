@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from services.acquire.clock import RateEstimator
-from services.acquire.emulator import PtyPort, play, serve_socket
+from services.acquire.emulator import PtyPort, SocketPort, open_port, play, serve_socket
 from services.acquire.frames import FORMATS, RESOLUTION_KG, make_parser
 from services.acquire.rfid import RfidParser
 from services.acquire.serialio import SerialSource, Stamped
@@ -172,3 +172,45 @@ def test_play_validation(kw, match):
     args.update(kw)
     with pytest.raises(ValueError, match=match):
         play(**args)
+
+
+def test_open_port_specs():
+    pty = open_port("pty")
+    server = open_port("tcp:0")
+    try:
+        assert isinstance(pty, PtyPort) and pty.url.startswith("/dev/")
+        assert isinstance(server, SocketPort) and server.url.startswith("socket://127.0.0.1:")
+        assert server.port > 0
+    finally:
+        pty.close()
+        server.close()
+    assert open_port("/dev/ttyUSB0") == "/dev/ttyUSB0"
+    with pytest.raises(ValueError, match="tcp:PORT"):
+        open_port("tcp:http")
+
+
+def test_play_to_a_pyserial_url():
+    # a URL string is opened with serial_for_url, as a bench port would be; here the "port" is
+    # a serial-to-TCP bridge: a plain listening socket that the emulator connects to
+    import socket
+
+    with socket.create_server(("127.0.0.1", 0)) as listener:
+        url = f"socket://127.0.0.1:{listener.getsockname()[1]}"
+        result = {}
+        player = threading.Thread(
+            target=lambda: result.update(
+                stats=play(np.array([1.5, 2.5, 3.5]), 100.0, [], [], url, None, "sma",
+                           speed=math.inf)
+            )
+        )
+        player.start()
+        listener.settimeout(DEADLINE_S)
+        conn, _ = listener.accept()
+        with conn:
+            conn.settimeout(DEADLINE_S)
+            data = b""
+            while chunk := conn.recv(4096):  # the emulator closes its port when done
+                data += chunk
+        player.join(DEADLINE_S)
+    assert result["stats"].n_samples == 3
+    assert [r.weight_kg for r in make_parser("sma").feed(data)] == [1.5, 2.5, 3.5]
