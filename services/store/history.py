@@ -779,7 +779,7 @@ def daily_weights(
     Raises
     ------
     ValueError
-        On shape mismatch or an unknown ``method``.
+        On shape mismatch, a flag other than ``"ok"`` / ``"outlier"``, or an unknown ``method``.
 
     """
     t = np.asarray(t_s, dtype=float)
@@ -791,6 +791,12 @@ def daily_weights(
         )
     if method not in ("median", "huber"):
         raise ValueError(f"method must be 'median' or 'huber', got {method!r}")
+    unknown = set(f.tolist()) - {FLAG_OK, FLAG_OUTLIER}
+    if unknown:
+        raise ValueError(
+            f"flags must be {FLAG_OK!r} or {FLAG_OUTLIER!r} (HistoryResult.flags), "
+            f"got {sorted(map(repr, unknown))[:3]}"
+        )
     ok = (f == FLAG_OK) & np.isfinite(y) & np.isfinite(t)
     day_index = np.floor((t[ok] + tz_offset_s) / _DAY_S).astype(np.int64)
     yk = y[ok]

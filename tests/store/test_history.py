@@ -387,6 +387,8 @@ def test_daily_huber_is_robust_to_missed_outliers():
     assert abs(med.robust_kg - 600) < 3 and abs(hub.robust_kg - 600) < 3
     with pytest.raises(ValueError, match="method"):
         daily_weights(t, y, flags, method="mean")
+    with pytest.raises(ValueError, match="flags must be"):
+        daily_weights(t, y, np.ones(30, dtype=bool))
 
 
 def _daily(seed, n_days=60, base=600.0, sd=4.0, loss_from=None, loss_fraction=0.08):
