@@ -38,7 +38,7 @@ from __future__ import annotations
 import bisect
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -47,7 +47,8 @@ from services.segment.filters import ZeroFrequencyFilter, window_samples
 
 __all__ = ["Crossing", "Segmenter", "SegmenterParams", "Subsection", "WholeCowCost"]
 
-_REAL_EDGES = ("peak", "empty")  # boundaries that are physical transients
+# boundaries that are physical transients ("cut": a cow's step-on found from her tag read)
+_REAL_EDGES = ("peak", "empty", "cut")
 
 
 @dataclass(frozen=True)
@@ -79,6 +80,9 @@ class SegmenterParams:
     weight_tol_rel : float
         A subsection matches a reference weight if its mean is within this fraction of it,
         in (0, 1).
+    step_on_rel : float
+        A transient is a cow's step-on if the load rises across it (means over a detector
+        window each side) by at least this fraction of the load level, in (0, 1).
     plateau_tol_rel : float
         Plateau statistics: the core of a subsection is where the filtered load is within
         this fraction of the subsection's median, in (0, 1).
@@ -110,7 +114,8 @@ class SegmenterParams:
     detector_window_s: float | None = None
     transient_prominence_rel: float = 0.15
     merge_rel: float = 0.08
-    plateau_tol_rel: float = 0.1
+    plateau_tol_rel: float = 0.05
+    step_on_rel: float = 0.2
     weight_tol_rel: float = 0.1
     edge_guard_s: float = 0.1
     long_crossing_s: float = 5.0
@@ -152,7 +157,8 @@ class SegmenterParams:
         if window_samples(self.rate_hz, self.detector_s) < 3:
             raise ValueError(
                 f"detector window {self.detector_s} s at rate_hz={self.rate_hz} is under 3 samples")
-        for name in ("transient_prominence_rel", "weight_tol_rel", "plateau_tol_rel"):
+        for name in ("transient_prominence_rel", "weight_tol_rel", "plateau_tol_rel",
+                     "step_on_rel"):
             v = getattr(self, name)
             if not 0 < v < 1:
                 raise ValueError(f"{name} must be in (0, 1), got {v!r}")
@@ -684,19 +690,29 @@ class Segmenter:
         hi = min(ep.end if ep.end is not None else self._n, b + self._pad, self._n)
         lo_kind = ep.left if lo == ep.start else "clip"
         hi_kind = (ep.right or "clip") if ep.end is not None and hi == ep.end else "clip"
-        subs, peaks = self._subsections(ep, lo, hi, lo_kind, hi_kind)
+        forced = [ep.sec_cut] if lo < ep.sec_cut < hi and ep.sec_cut != ep.start else []
+        subs, peaks, level = self._subsections(ep, lo, hi, lo_kind, hi_kind, forced)
         # The next cow's tag is read some time after she stepped on (the antenna sits
-        # mid-platform, the tag is on her ear): her step-on is the last rise of the load
-        # before the read, and this cow cannot be alone after it.  Cutting there (not at
-        # the read) keeps the "1+1" stage, which can weigh like this cow, out of her section.
+        # mid-platform, the tag is on her ear), so the read is not where this cow's stretch
+        # ends: that is the next cow's step-on, the last transient before the read across
+        # which the load rises by a pair of legs (gait swings, averaged over a detector
+        # window, rise far less; the departing cow's legs only make it fall).  Cutting
+        # there keeps the "1+1" stage, which can weigh like this cow, out of her section.
         b_cut = b
         if right_kind == "tag":
-            for n in range(len(subs) - 1, 0, -1):
-                edge = subs[n].start
-                if ep.sec_cut < edge <= b and subs[n].mean_kg > subs[n - 1].mean_kg:
-                    b_cut = edge
+            for k in reversed(peaks):
+                if ep.sec_cut < k <= b and self._rise(ep, k, lo, hi) >= self.params.step_on_rel * level:
+                    b_cut = k
                     break
+        if b_cut != b:
+            # the two step-ons bound this cow's stretch: no subsection may straddle them
+            subs, _, _ = self._subsections(ep, lo, hi, lo_kind, hi_kind, [*forced, b_cut])
         mine = [s for s in subs if ep.sec_cut <= (s.start + s.end) // 2 < b_cut]
+        if ep.sec_left == "tag":
+            # the antenna is near mid-platform and the hind hooves are a body length behind
+            # the ear: when her tag is read her hind legs are not on yet, so she cannot be
+            # alone with four legs before the read
+            mine = [self._clip_core(ep, sub, a + self._guard) for sub in mine]
         ref = self.reference_weight(ep.sec_tag) if ep.sec_tag is not None else None
         if ref is not None and not (math.isfinite(ref) and ref > 0):
             ref = None
@@ -734,8 +750,29 @@ class Segmenter:
         self._published += 1
         return c, b_cut
 
-    def _subsections(self, ep: _Episode, lo: int, hi: int, lo_kind: str, hi_kind: str
-                     ) -> tuple[list[Subsection], list[int]]:
+    def _clip_core(self, ep: _Episode, sub: Subsection, first: int) -> Subsection:
+        """``sub`` with its core starting no earlier than ``first`` (mean and std redone)."""
+        if sub.core_start >= first:
+            return sub
+        j0 = min(first, sub.core_end)
+        core = np.array(self._f[j0 - self._base : sub.core_end - self._base]) - ep.zero_kg
+        core = core[np.isfinite(core)]
+        if not core.size:
+            return replace(sub, core_start=j0, core_end=j0)
+        return replace(sub, core_start=j0, mean_kg=float(core.mean()), std_kg=float(core.std()))
+
+    def _rise(self, ep: _Episode, k: int, lo: int, hi: int) -> float:
+        """Mean load in the detector window after transient ``k`` minus the one before, kg."""
+        w, g = self._ld, self._ld // 2
+        before = np.array(self._f[max(lo, k - g - w) - self._base : max(lo, k - g) - self._base])
+        after = np.array(self._f[min(hi, k + g) - self._base : min(hi, k + g + w) - self._base])
+        before, after = before[np.isfinite(before)], after[np.isfinite(after)]
+        if not before.size or not after.size:
+            return -math.inf
+        return float(after.mean() - before.mean())
+
+    def _subsections(self, ep: _Episode, lo: int, hi: int, lo_kind: str, hi_kind: str,
+                     forced: list[int]) -> tuple[list[Subsection], list[int], float]:
         p = self.params
         f = np.array(self._f[lo - self._base : hi - self._base]) - ep.zero_kg
         d = np.array(self._d[lo - self._base : hi - self._base])
@@ -744,7 +781,10 @@ class Segmenter:
         level = max(level, p.empty_threshold_kg)
         prom = p.transient_prominence_rel * level / math.pi
         peaks = [int(k) + lo for k in find_transients(d, prom, min_distance=max(1, self._ld // 4))]
-        bounds = [(lo, lo_kind)] + [(k, "peak") for k in peaks] + [(hi, hi_kind)]
+        raw_peaks = peaks
+        peaks = [k for k in peaks if all(abs(k - c) > self._guard for c in forced)]
+        inner = sorted([(k, "peak") for k in peaks] + [(c, "cut") for c in forced])
+        bounds = [(lo, lo_kind), *inner, (hi, hi_kind)]
         # a peak that sits on the episode edge is that edge's own transient
         bounds = [bd for n, bd in enumerate(bounds)
                   if n in (0, len(bounds) - 1)
@@ -779,14 +819,14 @@ class Segmenter:
         # §5.2: where a transition point does not exist, neighbours weigh alike: merge them
         while len(subs) > 1 and p.merge_rel > 0:
             diffs = [abs(subs[n].mean_kg - subs[n + 1].mean_kg) for n in range(len(subs) - 1)]
-            diffs = [dd if math.isfinite(dd) else math.inf for dd in diffs]
+            diffs = [dd if math.isfinite(dd) and subs[n].right != "cut" else math.inf
+                     for n, dd in enumerate(diffs)]
             n = int(np.argmin(diffs))
             if not diffs[n] < p.merge_rel * level:
                 break
             merged = make((subs[n].start, subs[n].left), (subs[n + 1].end, subs[n + 1].right))
             subs[n : n + 2] = [merged]
-        used = sorted({s.start for s in subs[1:]})
-        return subs, used
+        return subs, raw_peaks, level
 
     def _choose(self, mine: list[Subsection], ref: float | None, crowded: bool
                 ) -> tuple[Subsection | None, str]:
@@ -817,9 +857,12 @@ class Segmenter:
             # one cow alone on the platform: her whole weight is the highest long plateau
             chosen = max(ok, key=lambda s: s.mean_kg)
             return chosen, "no reference weight: highest plateau >= min_alone_s of a lone pass"
-        chosen = ok[-1]
-        return chosen, ("no reference weight: rightmost plateau >= min_alone_s in a crowded "
-                        "section (plateau statistics only)")
+        # In a crowd, "1+1" / "1+2" plateaus last as long as her "2" and, without her
+        # weight, nothing in the load tells them apart: not weighed rather than a guess.
+        return None, (f"no reference weight and another cow on the platform: {len(ok)} "
+                      f"plateau(s) >= {p.min_alone_s} s ("
+                      + ", ".join(f"{s.mean_kg:.0f}" for s in ok)
+                      + " kg) cannot be told from overlap stages")
 
     @staticmethod
     def _overlap_between(mine: list[Subsection], ok: list[Subsection]) -> bool:
