@@ -57,7 +57,7 @@ class HistoryParams:
     """Settings of :func:`filter_history`, validated at construction.
 
     Scale-dependent settings default to fractions of the animal's own robust weight level (the
-    median of its positive passes), so the same defaults serve a 40 kg lamb and a 650 kg cow.
+    median of its plausible passes), so the same defaults serve a 40 kg lamb and a 650 kg cow.
     Every fraction has an absolute ``*_kg`` override that wins when given.
 
     Parameters
@@ -86,8 +86,10 @@ class HistoryParams:
     min_fraction, max_fraction : float
         See ``min_kg``, ``max_kg``. ``0 < min_fraction < 1 < max_fraction``.
     init_passes : int
-        The filter starts from the median of the first ``init_passes`` plausible passes (not the
-        first pass, which is as likely as any other to be a double or a partial).
+        The filter starts from the first ``init_passes`` plausible passes, never from the first
+        pass alone (as likely as any other to be a double or a partial): from their median, or
+        from one of their values when that explains the whole history better (higher
+        likelihood), as when another animal was read under this tag in the first days.
     init_sd_fraction, init_sd_kg : float, float or None
         Standard deviation of that starting value, as a fraction of the level, or in kg.
     outlier_threshold : float
