@@ -25,7 +25,9 @@ log = logging.getLogger(__name__)
 def zenoh_config(bus: BusSettings) -> zenoh.Config:
     """Translate bus settings into a Zenoh configuration.
 
-    Peers keep retrying their connect endpoints (a service started before its router waits
+    Peers find each other through the hub and link directly (each listens on its own loopback
+    endpoint); a router does not relay between peers, so a peer that listens nowhere gets
+    nothing. Clients (``mode = "client"``) route everything through their router. Peers keep retrying their connect endpoints (a service started before its router waits
     for it instead of failing), with a short retry period so a restarted router is found
     again within about a second.
     """
@@ -35,7 +37,8 @@ def zenoh_config(bus: BusSettings) -> zenoh.Config:
     conf.insert_json5("connect/endpoints", json.dumps(list(bus.connect)))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bus.multicast_scouting))
     if bus.mode != "router":
-        conf.insert_json5("connect/timeout_ms", "-1")
+        timeout_ms = -1 if bus.connect_timeout_s < 0 else int(bus.connect_timeout_s * 1000)
+        conf.insert_json5("connect/timeout_ms", json.dumps(timeout_ms))
         conf.insert_json5("connect/exit_on_failure", "false")
         conf.insert_json5(
             "connect/retry",

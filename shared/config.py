@@ -42,8 +42,13 @@ class BusSettings:
         Endpoints to listen on; loopback only by default (port 0: any free port).
     multicast_scouting : bool
         Multicast discovery; off by default so nothing leaves the machine unasked.
+    connect_timeout_s : float
+        How long opening a session waits for its connect endpoints; negative: for ever (a
+        service waits for its router). A client that cannot connect in time fails to open.
     tls_root_ca, tls_cert, tls_key : str
-        PEM files for TLS links (``tls/`` endpoints); empty: no TLS.
+        PEM files for TLS links (``tls/`` endpoints): the CA that signs every node's
+        certificate, and this node's certificate and key. With a certificate, links are mutual
+        TLS: a node without a certificate signed by the CA can neither publish nor subscribe.
     """
 
     farm: str = "demo"
@@ -52,6 +57,7 @@ class BusSettings:
     connect: tuple[str, ...] = (DEFAULT_HUB_ENDPOINT,)
     listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
     multicast_scouting: bool = False
+    connect_timeout_s: float = -1.0
     tls_root_ca: str = ""
     tls_cert: str = ""
     tls_key: str = ""

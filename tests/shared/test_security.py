@@ -1,0 +1,85 @@
+"""Mutual TLS on loopback, with certificates made in the test: without the right one, nothing passes."""
+
+import subprocess
+import time
+
+import pytest
+import zenoh
+
+from shared import bus
+from shared.config import BusSettings
+
+
+def _openssl(*args, cwd):
+    subprocess.run(["openssl", *args], cwd=cwd, check=True, capture_output=True, timeout=60)
+
+
+def _ca(d, name):
+    _openssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", f"{name}.key", "-out", f"{name}.pem",
+             "-days", "2", "-subj", f"/CN={name}", cwd=d)
+
+
+def _cert(d, name, ca):
+    (d / "san.ext").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
+    _openssl("req", "-newkey", "rsa:2048", "-nodes", "-keyout", f"{name}.key", "-out", f"{name}.csr",
+             "-subj", "/CN=localhost", cwd=d)
+    _openssl("x509", "-req", "-in", f"{name}.csr", "-CA", f"{ca}.pem", "-CAkey", f"{ca}.key",
+             "-CAcreateserial", "-out", f"{name}.pem", "-days", "2", "-extfile", "san.ext", cwd=d)
+
+
+@pytest.fixture(scope="module")
+def pki(tmp_path_factory):
+    d = tmp_path_factory.mktemp("pki")
+    _ca(d, "farm-ca")
+    _ca(d, "rogue-ca")
+    _cert(d, "router", "farm-ca")
+    _cert(d, "scale", "farm-ca")
+    _cert(d, "office", "farm-ca")
+    _cert(d, "intruder", "rogue-ca")
+    return d
+
+
+def _client(pki, ep, name, timeout_s=3.0):
+    kw = {"tls_cert": str(pki / f"{name}.pem"), "tls_key": str(pki / f"{name}.key")} if name else {}
+    return bus.open_session(BusSettings(mode="client", connect=(ep,), listen=(), connect_timeout_s=timeout_s,
+                                        tls_root_ca=str(pki / "farm-ca.pem"), **kw))
+
+
+def _wait(cond, timeout=5.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_only_nodes_with_a_certificate_of_the_farm_ca_take_part(pki, hub_endpoint):
+    ep = hub_endpoint.replace("tcp/127.0.0.1", "tls/localhost")
+    router = bus.open_session(BusSettings(mode="router", listen=(ep,), connect=(),
+                                          tls_root_ca=str(pki / "farm-ca.pem"),
+                                          tls_cert=str(pki / "router.pem"), tls_key=str(pki / "router.key")))
+    scale = _client(pki, ep, "scale")
+    office = _client(pki, ep, "office")
+    try:
+        got = []
+        office.declare_subscriber("walkweigh/hof/**", lambda s: got.append(s.payload.to_bytes()))
+        assert _wait(lambda: (scale.put("walkweigh/hof/w1/weights", b"ok"), bool(got))[1])
+
+        for intruder in ("intruder", None):
+            # A certificate from another CA, or none at all: the router refuses the link, so the
+            # client cannot even open a session: it can neither publish nor subscribe.
+            with pytest.raises(zenoh.ZError):
+                _client(pki, ep, intruder, timeout_s=2.0)
+
+        # A plain-TCP connection to the TLS port is no way in either.
+        plain = ep.replace("tls/localhost", "tcp/127.0.0.1")
+        with pytest.raises(zenoh.ZError):
+            bus.open_session(BusSettings(mode="client", connect=(plain,), listen=(), connect_timeout_s=2.0))
+        n = len(got)
+        scale.put("walkweigh/hof/w1/weights", b"after")
+        assert _wait(lambda: len(got) == n + 1)
+        assert set(got) == {b"ok", b"after"}
+    finally:
+        for s in (scale, office, router):
+            s.close()
