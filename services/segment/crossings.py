@@ -721,6 +721,20 @@ class Segmenter:
             if a <= pk < b:
                 self._transients.append(self._time(pk))
         chosen, reason = self._choose(mine, ref, crowded)
+        if chosen is not None and crowded:
+            # A crowd leaves the previous cow's overlap stages ("1+1", "1+2") at the left
+            # end of a plateau when they weigh alike; the right end, cut by the next cow's
+            # step-on, is reliable.  §5.2: "2" comes last, so keep only the rightmost
+            # stretch, bounded by a transient, that still lasts min_alone_s.
+            # With no transient to show where the overlap ends, only the last min_alone_s
+            # is trusted.
+            need = self.cost.min_len
+            starts = [k + self._guard for k in peaks
+                      if chosen.core_start < k + self._guard <= chosen.core_end - need]
+            first = max(starts) if starts else chosen.core_end - need
+            if first > chosen.core_start:
+                chosen = self._clip_core(ep, chosen, first)
+                reason += "; crowded: only the rightmost min_alone_s-long stretch kept"
         level = ref if ref is not None else (chosen.mean_kg if chosen is not None else None)
         if level is None and mine:
             level = max(s.mean_kg for s in mine)
