@@ -585,7 +585,6 @@ class _Gait:
     q: float
     phi0: float
     spacing: float
-    platform: float
     front_share: float
     k_first: np.ndarray = field(repr=False)
     k_last: np.ndarray = field(repr=False)
@@ -604,8 +603,7 @@ class _Gait:
         k_first = np.ceil(offs / (v * period) - base - 1e-12).astype(np.int64)
         k_last = np.floor((p.platform_length_m + offs) / (v * period) - base + 1e-12)
         k_last = k_last.astype(np.int64)
-        return _Gait(weight_kg, v, period, beta, q, phi0, spacing, p.platform_length_m,
-                     p.front_share, k_first, k_last)
+        return _Gait(weight_kg, v, period, beta, q, phi0, spacing, p.front_share, k_first, k_last)
 
     @property
     def shares(self) -> np.ndarray:

@@ -7,6 +7,8 @@ import sys
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from services.acquire.simulator import (
     CROWDED_SEQUENCES,
@@ -329,6 +331,56 @@ def test_unweighable_pairs_have_no_alone_time(crowd):
         if c.kind == "unweighable":
             # she was never alone because the next cow tailgated her onto the platform
             assert cows[i + 1].t_on_s < c.t_off_s
+
+
+def test_first_and_last_hoof_times_match_the_signal():
+    p = SimParams(noise_kg=0.0, drift_kg_per_h=0.0)
+    s = simulate_session(6, n_cows=12, params=p)
+    for c in s.cows:
+        if c.sequence is not None:
+            continue  # stepped on while the leader was still on the platform
+        i_on = _idx(s, c.t_on_s)
+        assert np.abs(s.force_kg[i_on - 20:i_on]).max() < 0.5  # empty but for a ringing tail
+        assert np.abs(s.force_kg[i_on:i_on + 30]).max() > 5.0
+    last = s.cows[-1]
+    i_off = _idx(s, last.t_off_s)
+    assert np.abs(s.force_kg[i_off - 30:i_off]).max() > 5.0
+    assert np.abs(s.force_kg[i_off + 100:]).max() < 0.5  # only the ringing tail, decayed in 1 s
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 2**31),
+    p_crowded=st.floats(0.0, 0.9),
+    p_unweighable=st.floats(0.0, 0.1),
+    p_stop=st.floats(0.0, 0.3),
+    p_backoff=st.floats(0.0, 0.3),
+    rate_hz=st.sampled_from([50.0, 100.0, 200.0]),
+)
+def test_truth_invariants_hold_for_any_traffic(seed, p_crowded, p_unweighable, p_stop, p_backoff,
+                                               rate_hz):
+    p = SimParams(p_crowded=p_crowded, p_unweighable=p_unweighable, p_stop=p_stop,
+                  p_backoff=p_backoff, rate_hz=rate_hz, group_size=8, group_interval_s=120.0)
+    s = simulate_session(seed, n_cows=20, params=p)
+    cows = s.cows
+    assert np.all(np.isfinite(s.force_kg))
+    for i, c in enumerate(cows):
+        assert c.kind in {"single", "crowded", "unweighable", "stop", "backoff"}
+        assert (c.kind == "unweighable") == (c.alone_full_s == ())
+        assert c.t_on_s < c.t_off_s
+        ivs = [x for iv in c.alone_full_s for x in iv]
+        assert ivs == sorted(ivs)
+        for a, b in c.alone_full_s:
+            assert c.t_on_s < a < b < c.t_off_s
+        if i + 2 < len(cows):
+            assert cows[i + 2].t_on_s > c.t_off_s  # never three cows
+        if i + 1 < len(cows):
+            nxt = cows[i + 1]
+            assert nxt.t_on_s > c.t_on_s
+            for a, b in c.alone_full_s:
+                assert b <= nxt.t_on_s or a >= c.t_off_s
+        for t in c.tag_read_times_s:
+            assert c.t_on_s < t < c.t_off_s + 3.0
 
 
 def test_kinds_reflect_the_truth(crowd):
