@@ -225,7 +225,7 @@ class _Lane:
     def config(self) -> rr.StateConfiguration:
         values = list(self.colors)
         return rr.StateConfiguration(values=values, labels=values,
-                                     colors=list(self.colors.values()),
+                                     colors=np.asarray(list(self.colors.values()), dtype=np.uint32),
                                      visible=[v != _IDLE for v in values])
 
 
@@ -241,9 +241,15 @@ class Viz:
     ----------
     rec : rerun.RecordingStream
         The recording to log to.
+
+    Attributes
+    ----------
+    logged : int
+        Messages logged so far.
     """
 
     rec: rr.RecordingStream
+    logged: int = 0
     _styled: set[ScalePaths] = field(default_factory=set)
     _lanes: dict[str, _Lane] = field(default_factory=dict)
     _last_filtered: tuple[np.ndarray, np.ndarray] = field(
@@ -265,6 +271,7 @@ class Viz:
         if not msgs:
             return
         p = self._paths(key)
+        self.logged += len(msgs)
         first = msgs[0]
         if isinstance(first, m.SampleBatch):
             batches = [b for b in msgs if isinstance(b, m.SampleBatch)]
@@ -299,7 +306,8 @@ class Viz:
         else:
             tt, ff = self._last_filtered
         if len(tr):
-            y = np.interp(tr, tt, ff) if len(tt) else np.zeros(len(tr))
+            # Relative times: epoch ns do not fit a float64 mantissa.
+            y = np.interp(tr - tt[0], tt - tt[0], ff) if len(tt) else np.zeros(len(tr))
             _scalars(self.rec, p.transients, np.sort(tr), y[np.argsort(tr)])
 
     def _lane(self, path: str, items: Iterable[tuple[int, int, str, int]]) -> None:
