@@ -726,12 +726,9 @@ class Segmenter:
             # end of a plateau when they weigh alike; the right end, cut by the next cow's
             # step-on, is reliable.  §5.2: "2" comes last, so keep only the rightmost
             # stretch, bounded by a transient, that still lasts min_alone_s.
-            # With no transient to show where the overlap ends, only the last min_alone_s
-            # is trusted.
-            need = self.cost.min_len
-            starts = [k + self._guard for k in peaks
-                      if chosen.core_start < k + self._guard <= chosen.core_end - need]
-            first = max(starts) if starts else chosen.core_end - need
+            # Transients inside the plateau do not show where the overlap ends (gait swings
+            # make as many), so only the last min_alone_s is trusted.
+            first = chosen.core_end - self.cost.min_len
             if first > chosen.core_start:
                 chosen = self._clip_core(ep, chosen, first)
                 reason += "; crowded: only the rightmost min_alone_s-long stretch kept"
