@@ -26,6 +26,21 @@ services:
     ports:
       - "127.0.0.1:7447:7447"
 
+  # Secured variant for farms linked across the internet: `docker compose --profile secure up`
+  # runs this router instead of the plain one (stop the plain one first): mutual TLS on 7448 and
+  # access control, from deploy/zenoh-router-tls.json5; put farm-ca.pem, router.pem and
+  # router.key (made with your farm CA) in ./certs.
+  router-secure:
+    image: eclipse/zenoh:1.10.2
+    profiles: ["secure"]
+    restart: unless-stopped
+    command: ["-c", "/etc/zenoh/router.json5"]
+    volumes:
+      - ./deploy/zenoh-router-tls.json5:/etc/zenoh/router.json5:ro
+      - ./certs:/certs:ro
+    ports:
+      - "7448:7448"
+
   store:
     <<: *service
     command: ["store"]

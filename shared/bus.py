@@ -31,7 +31,7 @@ def zenoh_config(bus: BusSettings) -> zenoh.Config:
     for it instead of failing), with a short retry period so a restarted router is found
     again within about a second.
     """
-    conf = zenoh.Config()
+    conf = zenoh.Config.from_file(bus.zenoh_config) if bus.zenoh_config else zenoh.Config()
     conf.insert_json5("mode", json.dumps(bus.mode))
     conf.insert_json5("listen/endpoints", json.dumps(list(bus.listen)))
     conf.insert_json5("connect/endpoints", json.dumps(list(bus.connect)))

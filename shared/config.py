@@ -42,6 +42,9 @@ class BusSettings:
         Endpoints to listen on; loopback only by default (port 0: any free port).
     multicast_scouting : bool
         Multicast discovery; off by default so nothing leaves the machine unasked.
+    zenoh_config : str
+        A Zenoh JSON5 configuration file to start from (access control, TLS details, ...);
+        the settings above are applied on top of it.
     connect_timeout_s : float
         How long opening a session waits for its connect endpoints; negative: for ever (a
         service waits for its router). A client that cannot connect in time fails to open.
@@ -57,6 +60,7 @@ class BusSettings:
     connect: tuple[str, ...] = (DEFAULT_HUB_ENDPOINT,)
     listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
     multicast_scouting: bool = False
+    zenoh_config: str = ""
     connect_timeout_s: float = -1.0
     tls_root_ca: str = ""
     tls_cert: str = ""

@@ -83,3 +83,41 @@ def test_only_nodes_with_a_certificate_of_the_farm_ca_take_part(pki, hub_endpoin
     finally:
         for s in (scale, office, router):
             s.close()
+
+
+def test_the_deployed_access_policy_keeps_remote_nodes_read_only(pki, tmp_path, hub_endpoint):
+    """deploy/zenoh-router-tls.json5's policy, with this test's certificates and ports."""
+    import json
+    import pathlib
+
+    text = (pathlib.Path(__file__).resolve().parents[2] / "deploy" / "zenoh-router-tls.json5").read_text()
+    for name in ("farm-ca.pem", "router.pem", "router.key"):
+        text = text.replace(f"/certs/{name}", str(pki / name))
+    tcp_ep = hub_endpoint
+    tls_ep = f"tls/localhost:{int(hub_endpoint.rsplit(':', 1)[1]) + 1}"
+    text = text.replace('"tcp/0.0.0.0:7447", "tls/0.0.0.0:7448"', json.dumps(tcp_ep) + ", " + json.dumps(tls_ep))
+    conf = tmp_path / "router.json5"
+    conf.write_text(text)
+    router = bus.open_session(BusSettings(mode="router", zenoh_config=str(conf), listen=(tcp_ep, tls_ep),
+                                          connect=(), tls_root_ca=str(pki / "farm-ca.pem"),
+                                          tls_cert=str(pki / "router.pem"), tls_key=str(pki / "router.key")))
+    local = bus.open_session(BusSettings(mode="client", connect=(tcp_ep,), listen=(), connect_timeout_s=3.0))
+    office = _client(pki, tls_ep, "office")
+    try:
+        at_office, at_local = [], []
+        office.declare_subscriber("walkweigh/**", lambda s: at_office.append(str(s.key_expr)))
+        local.declare_subscriber("walkweigh/**",
+                                 lambda s: at_local.append((str(s.key_expr), s.payload.to_bytes())))
+        # The office reads what the scale publishes ...
+        assert _wait(lambda: (local.put("walkweigh/hof/w1/weights", b"612"), bool(at_office))[1])
+        # ... but what it publishes itself never gets past the router.
+        for _ in range(10):
+            office.put("walkweigh/hof/w1/raw/samples", b"forged")
+            office.put("walkweigh/hof/w1/weights", b"forged")
+            time.sleep(0.02)
+        local.put("walkweigh/hof/w1/health/store", b"marker")
+        assert _wait(lambda: ("walkweigh/hof/w1/health/store", b"marker") in at_local)
+        assert not [m for m in at_local if m[1] == b"forged"], "a remote node published through the router"
+    finally:
+        for s in (office, local, router):
+            s.close()
