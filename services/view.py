@@ -219,10 +219,13 @@ def read_file(path: str | Path) -> FileContents:
     """
     out = FileContents()
     report = ReadReport()
-    decoders: dict[str, type[m.Message]] = dict(m.BY_SCHEMA)
+    known: dict[str, bool] = {}
     for rec in read_records(path, report=report):
-        kind = decoders.get(rec.schema)
-        if kind is None or key_for_topic(rec.topic) is None:
+        kind = m.BY_SCHEMA.get(rec.schema)
+        ok = known.get(rec.topic)
+        if ok is None:
+            ok = known[rec.topic] = key_for_topic(rec.topic) is not None
+        if kind is None or not ok:
             out.rejected += 1
             continue
         try:

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from itertools import chain
 
 import numpy as np
 import rerun as rr
@@ -167,6 +168,11 @@ def paths_for_key(key: str) -> ScalePaths:
     return ScalePaths(parts[1], parts[2])
 
 
+def _flat(lists: Sequence[Sequence[float | int | None]], dtype: type) -> np.ndarray:
+    """Concatenate the per-message lists into one array (``None`` samples become NaN)."""
+    return np.asarray(list(chain.from_iterable(lists)), dtype=dtype)
+
+
 def _time(t_ns: Sequence[int] | np.ndarray) -> rr.TimeColumn:
     return rr.TimeColumn(TIMELINE, timestamp=np.asarray(t_ns, dtype=np.int64).astype("datetime64[ns]"))
 
@@ -275,8 +281,8 @@ class Viz:
         first = msgs[0]
         if isinstance(first, m.SampleBatch):
             batches = [b for b in msgs if isinstance(b, m.SampleBatch)]
-            t = np.fromiter((t for b in batches for t in b.sample_t_ns), dtype=np.int64)
-            x = np.asarray([x for b in batches for x in b.force_kg], dtype=np.float64)
+            t = _flat([b.sample_t_ns for b in batches], np.int64)
+            x = _flat([b.force_kg for b in batches], np.float64)
             send_samples(self.rec, p, t, x)
         elif isinstance(first, m.TagRead):
             send_tags(self.rec, p, [r for r in msgs if isinstance(r, m.TagRead)])
@@ -291,9 +297,9 @@ class Viz:
 
     def traces(self, p: ScalePaths, traces: Sequence[m.DetectorTrace]) -> None:
         """Log detector traces: filtered force, detector curve, transient markers."""
-        t = np.fromiter((t for d in traces for t in d.sample_t_ns), dtype=np.int64)
-        f = np.asarray([x for d in traces for x in d.filtered_kg], dtype=np.float64)
-        det = np.asarray([x for d in traces for x in d.detector], dtype=np.float64)
+        t = _flat([d.sample_t_ns for d in traces], np.int64)
+        f = _flat([d.filtered_kg for d in traces], np.float64)
+        det = _flat([d.detector for d in traces], np.float64)
         _scalars(self.rec, p.filtered, t, f)
         _scalars(self.rec, p.detector, t, det)
         tr = np.fromiter((x for d in traces for x in d.transients_t_ns), dtype=np.int64)

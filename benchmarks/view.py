@@ -1,0 +1,109 @@
+"""How fast ``walkweigh view REC.mcap`` turns a recording into a Rerun ``.rrd``.
+
+Simulates a long recording (milking groups of the simulated herd, one after the other),
+segments and weighs it once (not timed) and writes it as store would have recorded it —
+samples, tag reads, detector traces, crossings, weights — with ``shared.recording.McapWriter``.
+Then times the conversion: reading and decoding the MCAP file, and logging everything in bulk
+to an ``.rrd`` file. The figure is seconds of conversion per simulated day (24 h of samples).
+
+    python benchmarks/view.py --groups 12 --cows 30
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import rerun as rr
+
+from services.acquire.sources import Samples, session_events, sim_sessions
+from services.view import derive, log_contents, read_file
+from shared import messages as m
+from shared.config import load_settings
+from shared.recording import McapWriter
+from shared.viz import ScalePaths, Viz, blueprint
+
+FARM, SCALE = "demo", "scale1"
+T0 = 1_700_000_000_000_000_000
+
+
+def make_recording(path: Path, seed: int, cows: int, groups: int) -> float:
+    """Write a simulated, fully processed recording; return its duration in s."""
+    p = ScalePaths(FARM, SCALE)
+    raw = path.with_suffix(".raw.mcap")
+    first = 0
+    t_first = t_last = T0
+    with McapWriter(raw) as w:
+        n_b = n_t = 0
+        for sess in sim_sessions(seed, cows, groups, 100.0, T0):
+            for ev in session_events(sess, 100):
+                if isinstance(ev, Samples):
+                    w.write_message(p.key("samples"), m.SampleBatch(
+                        seq=n_b, t_ns=int(ev.t_ns[0]), scale=SCALE, rate_hz=ev.rate_hz,
+                        sample_t_ns=ev.t_ns.tolist(), force_kg=ev.force_kg.tolist(),
+                        first_index=first), log_time_ns=int(ev.t_ns[-1]))
+                    first += len(ev.t_ns)
+                    n_b += 1
+                    t_last = int(ev.t_ns[-1])
+                else:
+                    w.write_message(p.key("tags"), m.TagRead(seq=n_t, t_ns=ev.t_ns, scale=SCALE,
+                                                             tag=ev.tag, raw=ev.raw))
+                    n_t += 1
+    contents = read_file(raw)
+    derive(contents, load_settings(None, {}), {})
+    with McapWriter(path) as w:
+        for key, msgs in contents.by_key.items():
+            for msg in msgs:
+                w.write_message(key, msg)
+    raw.unlink()
+    return (t_last - t_first) / 1e9
+
+
+def convert(src: Path, dst: Path) -> tuple[float, float, dict[str, int]]:
+    """Time ``view REC.mcap --save`` the way the command does it: (read s, log s, counts)."""
+    t0 = time.perf_counter()
+    contents = read_file(src)
+    t1 = time.perf_counter()
+    rec = rr.RecordingStream("walkweigh-benchmark")
+    rec.save(dst, default_blueprint=blueprint([ScalePaths(FARM, SCALE)]))
+    counts = log_contents(Viz(rec), contents)
+    rec.flush()
+    rec.disconnect()
+    return t1 - t0, time.perf_counter() - t1, counts
+
+
+def main() -> None:
+    """Print the conversion figures."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--cows", type=int, default=30, help="cows per milking group")
+    ap.add_argument("--groups", type=int, default=12, help="milking groups, back to back")
+    ap.add_argument("--keep", help="folder to keep the .mcap and .rrd in")
+    args = ap.parse_args()
+    os.environ.setdefault("CI", "1")  # Rerun's analytics stay off
+    folder = Path(args.keep or tempfile.mkdtemp(prefix="walkweigh-view-bench-"))
+    folder.mkdir(parents=True, exist_ok=True)
+    src, dst = folder / "long.mcap", folder / "long.rrd"
+    t = time.perf_counter()
+    duration_s = make_recording(src, args.seed, args.cows, args.groups)
+    print(f"simulated {args.groups} groups x {args.cows} cows: {duration_s / 3600:.2f} h of "
+          f"100 Hz samples, {src.stat().st_size / 1e6:.1f} MB MCAP "
+          f"(made in {time.perf_counter() - t:.0f} s)")
+    read_s, log_s, counts = convert(src, dst)
+    total = read_s + log_s
+    per_day = total * 86400.0 / duration_s
+    print(f"messages: {counts}")
+    print(f"read+decode {read_s:.2f} s, log to .rrd {log_s:.2f} s "
+          f"({dst.stat().st_size / 1e6:.1f} MB)")
+    print(f"{per_day:.1f} s per simulated day (24 h of one scale's samples at 100 Hz)")
+    if not args.keep:
+        src.unlink()
+        dst.unlink()
+        folder.rmdir()
+
+
+if __name__ == "__main__":
+    main()
