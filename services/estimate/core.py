@@ -61,8 +61,13 @@ ESTIMATORS: dict[str, Estimator] = {
     "harmonic": estimate_harmonic,
 }
 
-#: Method used when none is asked for (provisional until benchmarks/estimators.py has scored all).
-DEFAULT_METHOD: str = "mean"
+#: Method used when none is asked for: "harmonic", chosen by measurement. On the true alone-full
+#: intervals of 1181 crossings of held-out simulator seeds 1000-1099 at 100 Hz (models trained on
+#: seeds 0-99; ``python benchmarks/estimators.py --test-seeds 1000:1100``) it scored, on walking
+#: cows, APE 0.106 % / MPE 1.89 % (fast cows 0.24 % / 1.34 %), against 0.26 % / 2.33 % for the
+#: plain mean, 0.18 % / 2.2 % for the best fuzzy database (trained, 5 nearest models),
+#: 0.34 % / 4.3 % for the MLP and 1.25 % / 4.4 % for the pendulum model. It needs no training.
+DEFAULT_METHOD: str = "harmonic"
 
 
 def estimate(
