@@ -727,8 +727,9 @@ class Segmenter:
             # step-on, is reliable.  §5.2: "2" comes last, so keep only the rightmost
             # stretch, bounded by a transient, that still lasts min_alone_s.
             # Transients inside the plateau do not show where the overlap ends (gait swings
-            # make as many), so only the last min_alone_s is trusted.
-            first = chosen.core_end - self.cost.min_len
+            # make as many), so only the last min_alone_s, less the edge guard at both
+            # ends, is trusted.
+            first = chosen.core_end - max(1, self.cost.min_len - 2 * self._guard)
             if first > chosen.core_start:
                 chosen = self._clip_core(ep, chosen, first)
                 reason += "; crowded: only the rightmost min_alone_s-long stretch kept"
