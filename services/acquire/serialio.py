@@ -134,6 +134,9 @@ class SerialSource:
         Line speed, baud (> 0). Ignored by ``socket://``.
     bytesize, parity, stopbits
         Character format, as pyserial takes them (8, ``"N"``, 1).
+    exclusive : bool
+        Lock a device path (POSIX ``flock``) so that a second reader of the same port fails to
+        open it instead of silently stealing half of the bytes. Ignored by network URLs.
     clock : HostClock, optional
         Host clock; a new one by default.
     rate : RateEstimator, optional
@@ -179,6 +182,7 @@ class SerialSource:
         bytesize: int = 8,
         parity: str = "N",
         stopbits: float = 1,
+        exclusive: bool = True,
         clock: HostClock | None = None,
         rate: RateEstimator | None = None,
         read_timeout_s: float = 0.05,
@@ -218,6 +222,7 @@ class SerialSource:
             "parity": parity,
             "stopbits": stopbits,
             "timeout": read_timeout_s,
+            "exclusive": exclusive,
         }
         self.clock = clock if clock is not None else HostClock()
         self.rate = rate
@@ -336,7 +341,7 @@ class SerialSource:
                         continue
                     since_good = 0
                     backoff = self._backoff[0]
-                    h = self._enter("ok", f"{len(items)} frames")
+                    h = self._enter("ok", f"receiving frames ({self.parser.frames_ok} parsed so far)")
                     if h:
                         yield h
                     for value in items:

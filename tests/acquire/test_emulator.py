@@ -214,3 +214,19 @@ def test_play_to_a_pyserial_url():
         player.join(DEADLINE_S)
     assert result["stats"].n_samples == 3
     assert [r.weight_kg for r in make_parser("sma").feed(data)] == [1.5, 2.5, 3.5]
+
+
+def test_line_counts_at_1khz_with_calibration():
+    # raw load-cell counts at 1 kHz, the fastest input the line format is meant for
+    rng = np.random.default_rng(8)
+    counts = np.round(81234 + rng.normal(0, 2, 5000) + np.linspace(0, 48000, 5000))
+    lines = b"".join(f"{int(c)}\r\n".encode() for c in counts)
+    cal = (81234.0, 0.0125)
+    with PtyPort() as pty:
+        reader = Reader(pty.url, make_parser("line", cal), RateEstimator(1000.0))
+        pty.write(lines)
+        got = reader.collect(counts.size)
+    assert [s.value.raw_counts for s in got] == counts.astype(int).tolist()
+    w = np.array([s.value.weight_kg for s in got])
+    assert np.allclose(w, (counts - 81234.0) * 0.0125)
+    assert np.all(np.diff([s.t_ns for s in got]) > 0)

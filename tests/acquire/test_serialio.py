@@ -227,7 +227,7 @@ def test_socket_unplug_and_back_resumes_by_itself(caplog):
     assert len([r for r in caplog.records if "disconnected" in r.getMessage()]) == 1
 
 
-def test_pty_unplug_reports_disconnected_and_keeps_retrying():
+def test_pty_unplug_reports_disconnected():
     pty = PtyPort()
     run = Running(src(pty.url, RfidParser()))
     run.wait_open()
@@ -235,11 +235,25 @@ def test_pty_unplug_reports_disconnected_and_keeps_retrying():
     tag = run.until(lambda x: isinstance(x, Stamped), "a tag")
     pty.close()  # the USB adapter is pulled: the device path disappears
     h = run.until_state("disconnected")
-    time.sleep(0.5)
+    # stop at once: a freed pty number is soon reused by another process, and a retrying
+    # reader would open that one (the socket test covers retry and resume)
     run.close()
     assert tag.value.tag == "982000001088420" and tag.t_ns == tag.arrival_ns
     assert h.frames_ok == 1
     assert [x.state for x in run.health()] == ["ok", "disconnected"]
+
+
+def test_exclusive_open_refuses_a_second_reader():
+    with PtyPort() as pty:
+        first = Running(src(pty.url, make_parser("ad")))
+        first.wait_open()
+        second = Running(src(pty.url, make_parser("ad")))
+        h = second.until_state("disconnected")
+        pty.write(ad(9.0))
+        first.until(lambda x: isinstance(x, Stamped), "the reading, in the first reader")
+        second.close()
+        first.close()
+    assert "cannot open" in h.detail and second.source.opens == 0
 
 
 def test_never_available_port_and_prompt_stop():
