@@ -109,6 +109,31 @@ def test_crowded_pair_each_cow_gets_her_own_plateau():
     assert "1+1" in out[0].stages + out[1].stages
 
 
+def test_late_read_of_next_cow_does_not_give_her_overlap_to_the_first():
+    # equal weights: the "1+1" stage (A's hind + B's front) weighs like A and lies before
+    # B's late read; the thesis' rightmost rule alone would pick it for A
+    sc = Scene(30, seed=16)
+    sc.walk("A", 620.0, 2.0, 0.35, read_after_s=0.5)
+    sc.walk("B", 620.0, 2.0 + (PLATFORM_M + 0.3) / 0.35, 0.35, read_after_s=2.5)
+    out, _ = run(sc)
+    assert [c.tag for c in out] == ["A", "B"]
+    for i, c in enumerate(out):
+        assert c.status == "ok" and inside(c, sc.alone(i)), (i, c.reason)
+    # the step-on cut is what saves A: with it disabled, A's interval leaves her alone stage
+    out, _ = run(sc, params=SegmenterParams(step_on_rel=0.99))
+    assert not inside(out[0], sc.alone(0))
+
+
+def test_crowded_cow_without_reference_is_not_guessed():
+    sc = Scene(20, seed=17)
+    sc.walk("A", 600.0, 2.0, 0.45)
+    sc.walk("B", 680.0, 2.0 + (PLATFORM_M + 0.3) / 0.45, 0.45)
+    out, _ = run(sc, refs={"A": 600.0})
+    assert out[0].status == "ok" and inside(out[0], sc.alone(0))
+    assert out[1].tag == "B" and out[1].status == "unweighable"
+    assert "no reference" in out[1].reason and out[1].samples_kg.size == 0
+
+
 def test_two_cows_never_alone_are_unweighable_not_invented():
     sc = Scene(16, seed=3)
     sc.walk("A", 600.0, 2.0, 0.5)
