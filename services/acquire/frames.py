@@ -37,6 +37,7 @@ from typing import Protocol
 
 __all__ = [
     "FORMATS",
+    "MAX_ABS_KG",
     "RESOLUTION_KG",
     "UNIT_TO_KG",
     "AdParser",
@@ -65,6 +66,10 @@ RESOLUTION_KG: dict[str, float] = {
 }
 
 FORMATS: tuple[str, ...] = ("line", "ad", "sma", "toledo", "rinstrum")
+
+#: Readings beyond +-this many kg are rejected as ``implausible``: no platform scale reads them,
+#: so such a number is a misread (a 60-digit line, a Toledo x100 code on a noisy line).
+MAX_ABS_KG = 1e6
 
 _STX = 0x02
 _ETX = 0x03
@@ -156,6 +161,9 @@ class FrameParser:
         self.rejects[reason] += 1
 
     def _accept(self, reading: Reading, out: list[Reading]) -> None:
+        if abs(reading.weight_kg) > MAX_ABS_KG:
+            self._reject("implausible")
+            return
         self.frames_ok += 1
         out.append(reading)
 

@@ -17,6 +17,7 @@ from services.acquire.calibration import (
 )
 from services.acquire.frames import (
     FORMATS,
+    MAX_ABS_KG,
     RESOLUTION_KG,
     UNIT_TO_KG,
     LineSplitter,
@@ -55,6 +56,16 @@ def test_line_rejects_are_counted_by_reason():
     out = p.feed(b"abc\n12.5 furlong\n1e5\nnan\n7\n")
     assert [r.weight_kg for r in out] == [7.0]
     assert p.rejects == {"not_a_number": 3, "unknown_unit": 1}
+
+
+def test_implausible_numbers_are_rejected_not_published():
+    p = make_parser("line")
+    assert p.feed(b"1" * 60 + b"\n" + b"-2000000\n999999.5\n") == [
+        Reading(999999.5, True, False, False)
+    ]
+    assert p.rejects == {"implausible": 2}
+    q = make_parser("line", (0.0, 1.0))
+    assert q.feed(b"9" * 50 + b"\n") == [] and q.rejects == {"implausible": 1}
 
 
 def test_line_counts_with_calibration_tuple_and_object():
@@ -347,6 +358,7 @@ def test_fuzz_no_crash_and_no_unflagged_nonsense(fmt, data, cuts):
     for r in out:
         assert isinstance(r, Reading)
         assert math.isfinite(r.weight_kg) or r.overload
+        assert not abs(r.weight_kg) > MAX_ABS_KG
     assert len(p._buf if hasattr(p, "_buf") else p._lines._buf) <= 400
 
 
