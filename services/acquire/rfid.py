@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import re
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from services.acquire.frames import LineSplitter
 
@@ -64,6 +64,9 @@ class TagRead:
         National identification number, 0-274877906943.
     animal : bool or None
         ISO animal-application flag when the layout carries it (hex), else None.
+    raw : str
+        The line as the reader printed it, STX/ETX and line end removed (kept for the
+        recording; not part of equality).
 
     """
 
@@ -71,6 +74,7 @@ class TagRead:
     country: int
     national_id: int
     animal: bool | None = None
+    raw: str = field(default="", compare=False)
 
 
 class TagError(ValueError):
@@ -86,7 +90,7 @@ def _make(country: int, national: int, line: str, animal: bool | None = None) ->
         raise TagError("country_out_of_range", line)
     if national > MAX_NATIONAL_ID:
         raise TagError("national_id_out_of_range", line)
-    return TagRead(f"{country:03d}{national:012d}", country, national, animal)
+    return TagRead(f"{country:03d}{national:012d}", country, national, animal, line)
 
 
 _ISO = re.compile(r"^(?:[A-Z]{2}\s+)?(\d{3})[\s_-]?(\d{12})$")

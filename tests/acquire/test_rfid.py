@@ -35,6 +35,11 @@ def test_vendor_layouts(line):
     assert parse_tag_line(line) == EXPECTED
 
 
+def test_raw_line_is_kept():
+    r = parse_tag_line("\x02LA 982 000001088420\x03\r\n")
+    assert r.raw == "LA 982 000001088420"
+
+
 def test_datamars_examples():
     assert parse_tag_line("A0000000964000000123456").tag == "964000000123456"
     assert parse_tag_line("964 000000123456") == TagRead("964000000123456", 964, 123456)
