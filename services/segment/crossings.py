@@ -18,14 +18,28 @@ is closed by the next cow's tag, by the platform becoming empty, by a gap in the
 the samples by up to ``tag_lateness_s``) and the detector is known ``pad`` samples past it.
 
 Subsections: the prominent detector maxima around the section (search: ``find_transients``)
-cut the load into subsections; a subsection belongs to the section holding its midpoint, so a
-tag read that lands a little late does not cut a plateau in two.  Neighbours with close means
-are merged (§5.2: missing transition points).  Which subsection is one whole cow is judged by
-:class:`WholeCowCost` (duration >= ``min_alone_s`` between two real transients, mean against
-the reference weight); of the acceptable ones the rightmost is chosen (§5.2: stage "2" comes
-last before the section ends, which also resolves "1+1" subsections that weigh like the cow).
-The chosen interval is the subsection minus ``edge_guard_s`` at both ends (the transient
-itself and the filter's smearing of it).
+cut the load into subsections.  Neighbours with close means are merged (§5.2: missing
+transition points).  The section's own stretch runs from its cow's step-on to the next cow's
+step-on, not from read to read: the tag is read some time after the cow stepped on (antenna
+mid-platform, tag on the ear), so the end is moved back to the last transient before the next
+read across which the load rises by a pair of legs (``step_on_rel``); both step-ons are hard
+subsection boundaries.  A subsection belongs to the section holding its midpoint.
+
+Choice (the cost, :class:`WholeCowCost`, kept apart from the search): duration >=
+``min_alone_s`` between two physical transients, and a mean within ``weight_tol_rel`` of the
+cow's reference weight.  Of the acceptable subsections the rightmost is chosen (§5.2: stage
+"2" comes last before the section ends).  Its interval is the *core*: from the first to the
+last sample within ``plateau_tol_rel`` of the subsection's median (the leg-by-leg transition
+that a detector maximum only marks the middle of is left out), minus ``edge_guard_s`` at each
+end, and never before the cow's own read (her hind legs are not on when her ear passes the
+mid-platform antenna).  Additions to the thesis, because walking cows make gait swings as
+large as the leg steps and overlap stages ("1+1", "1+2") can weigh like the cow:
+
+- crowded sections keep only the rightmost ``min_alone_s - 2 * edge_guard_s`` of the core;
+- two acceptable plateaus with a two-cow load between them mean a missed read: not weighed;
+- no reference weight: a lone pass takes its highest long plateau; a crowded one is not
+  weighed ("unweighable", with the reason) rather than guessed;
+- no acceptable subsection: "unweighable", empty samples, the reason names the closest one.
 
 Everything depends only on sample values, sample timestamps and tag timestamps: the decision
 points (episode edges, section ends, peak-search windows) are functions of the data, and the
@@ -197,7 +211,9 @@ class Crossing:
     tag : str or None
         The cow's tag, ``None`` when no read belongs to the section.
     tag_source : str
-        ``"read"`` (a read in the section), ``"inferred"`` or ``"none"``.
+        ``"read"`` (a read in the section), ``"inferred"`` or ``"none"``.  This version
+        never infers a tag: a pass with no read gets ``None`` / ``"none"`` and says so in
+        ``reason`` (guessing the cow from the weight alone risks the wrong cow).
     t_on_ns, t_off_ns : int
         Section start (first load on / tag read) and end (platform empty / next tag), ns.
     start, end : int
