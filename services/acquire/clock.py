@@ -109,8 +109,9 @@ class RateEstimator:
     gap_s : float
         Minimum lateness counted as a gap, s (> 0). The threshold is the largest of ``gap_s``,
         five periods and six times the measured jitter.
-    refit_every : int
-        Samples between rate and envelope updates (>= 1).
+    refit_s : float
+        Time between rate and envelope updates, s of arrivals (> 0). Time rather than a sample
+        count keeps the cost per second the same at 10 Hz and at 1 kHz.
     """
 
     def __init__(
@@ -121,7 +122,7 @@ class RateEstimator:
         min_span_s: float = 1.0,
         max_slew: float = 0.01,
         gap_s: float = 0.5,
-        refit_every: int = 50,
+        refit_s: float = 0.5,
     ) -> None:
         if nominal_rate_hz is not None and not nominal_rate_hz > 0:
             raise ValueError(f"nominal_rate_hz must be > 0, got {nominal_rate_hz}")
@@ -133,14 +134,15 @@ class RateEstimator:
             raise ValueError(f"max_slew must be in (0, 1), got {max_slew}")
         if not gap_s > 0:
             raise ValueError(f"gap_s must be > 0, got {gap_s}")
-        if refit_every < 1:
-            raise ValueError(f"refit_every must be >= 1, got {refit_every}")
+        if not refit_s > 0:
+            raise ValueError(f"refit_s must be > 0, got {refit_s}")
         self.nominal_rate_hz = nominal_rate_hz
         self._window_ns = window_s * 1e9
         self._min_span_ns = min_span_s * 1e9
         self._max_slew = max_slew
         self._gap_ns = gap_s * 1e9
-        self._refit_every = refit_every
+        self._refit_ns = refit_s * 1e9
+        self._last_refit_ns: int | None = None
         self._period_ns: float | None = None if nominal_rate_hz is None else 1e9 / nominal_rate_hz
         self._jitter_ns = 0.0
         self._hist_i: deque[int] = deque()
@@ -207,7 +209,8 @@ class RateEstimator:
         while arrival_ns - self._hist_t[0] > self._window_ns:
             self._hist_i.popleft()
             self._hist_t.popleft()
-        if i % self._refit_every == 0:
+        if self._last_refit_ns is None or arrival_ns - self._last_refit_ns >= self._refit_ns:
+            self._last_refit_ns = arrival_ns
             self._refit(i)
         return pub
 

@@ -116,7 +116,7 @@ def test_fuzz_never_backwards(steps, nominal):
         ({"max_slew": 0.0}, "max_slew"),
         ({"max_slew": 1.0}, "max_slew"),
         ({"gap_s": -1.0}, "gap_s"),
-        ({"refit_every": 0}, "refit_every"),
+        ({"refit_s": 0.0}, "refit_s"),
     ],
 )
 def test_parameter_validation(kwargs, match):
