@@ -90,7 +90,8 @@ back off before crossing (``p_backoff``).
 the antenna at ``antenna_x_m`` (about mid-platform, i.e. when her front legs are on, thesis §4.1),
 after a reader latency uniform in ``[0, read_latency_max_s]``.  A read is missed with
 probability ``p_missed_read``; with probability ``p_repeated_read`` it is repeated one or two
-more times, each ``repeat_delay_min_s``-``repeat_delay_max_s`` after the previous read.
+more times, each ``repeat_delay_min_s``-``repeat_delay_max_s`` after the previous read.  A cow
+that backs off after her tag passed the antenna is read again on her second approach.
 
 **Truth.**  ``alone_full_s`` is computed exactly from the leg on/off times and the warp, never from
 the signal: the cow's whole-weight intervals minus every other cow's touching intervals.  Inside
@@ -631,6 +632,15 @@ class _Gait:
         """Gait-time interval with no hoof on the ground off the platform (may be empty)."""
         return float(self.lo(self.k_first - 1).max()), float(self.td(self.k_last + 1).min())
 
+    @property
+    def standable(self) -> tuple[float, float]:
+        """Gait-time interval in which, stopping, she would stand with all four hooves on.
+
+        From the start of her whole-weight interval (the last hind hoof is swinging onto the
+        platform) to the first lift-off of a front hoof that would next land beyond it.
+        """
+        return float(self.lo(self.k_first - 1).max()), float(self.lo(self.k_last).min())
+
     def force(self, tau: np.ndarray) -> np.ndarray:
         """Sum of the on-platform leg forces (Alexander's model, thesis §2.2), kg."""
         out = np.zeros_like(tau)
@@ -646,9 +656,16 @@ class _Gait:
         return out
 
     def static_force(self, tau: float) -> float:
-        """Force of the legs on the platform when she stands still at gait time ``tau``, kg."""
-        a, b = self.leg_on
-        on = (a <= tau) & (tau <= b)
+        """Force of the legs on the platform when she stands still at gait time ``tau``, kg.
+
+        A standing cow has all four hooves down: a leg in swing puts its hoof down where its
+        next stance would have been, so it loads the platform iff that placement is on it.
+        """
+        ph = _PHASES + self.phi0
+        k = np.floor(tau / self.period - ph)
+        swing = tau - self.period * (k + ph) >= self.beta * self.period
+        k = k + swing
+        on = (k >= self.k_first) & (k <= self.k_last)
         return float(self.weight_kg * self.shares[on].sum())
 
 
@@ -676,7 +693,9 @@ class _Warp:
             s0, s1 = ((a - u0) / (u1 - u0)), ((b - u0) / (u1 - u0))
             s0, s1 = max(min(s0, s1), 0.0), min(max(s0, s1), 1.0)
             if s0 <= s1:
-                out.append((t0 + s0 * (t1 - t0), t0 + s1 * (t1 - t0)))
+                # exact knot times at the ends, so pieces of adjacent segments join in _merge
+                out.append((t0 if s0 == 0.0 else t0 + s0 * (t1 - t0),
+                            t1 if s1 == 1.0 else t0 + s1 * (t1 - t0)))
         return _merge(out)
 
     def crossings(self, u: float, forward: bool) -> list[float]:
@@ -687,15 +706,6 @@ class _Warp:
             if forward and u0 <= u < u1 or not forward and u1 < u <= u0:
                 out.append(t0 + (u - u0) / (u1 - u0) * (t1 - t0))
         return out
-
-    def first_at_or_after(self, u: float) -> float | None:
-        for t0, t1, u0, u1 in zip(self.t[:-1], self.t[1:], self.tau[:-1], self.tau[1:],
-                                  strict=True):
-            if u0 <= u <= u1 and u1 > u0:
-                return t0 + (u - u0) / (u1 - u0) * (t1 - t0)
-            if u0 == u1 == u:
-                return t0
-        return None
 
     def stops(self) -> list[tuple[float, float, float]]:
         """``(t_start, t_end, tau)`` of every standing-still segment."""
@@ -736,8 +746,7 @@ def _plain_warp(g: _Gait, margin_s: float = 2.0) -> _Warp:
 
 def _stop_warp(g: _Gait, stop_s: float, rng: np.random.Generator) -> _Warp:
     a, b = g.touching
-    f0, f1 = g.full
-    # stand still somewhere in the middle of her whole-weight interval
+    f0, f1 = g.standable
     u = f0 + (f1 - f0) * rng.uniform(0.3, 0.7)
     return _Warp(np.array([a - 2, u, u + stop_s, b + 2 + stop_s]),
                  np.array([a - 2, u, u, b + 2]))
@@ -746,8 +755,12 @@ def _stop_warp(g: _Gait, stop_s: float, rng: np.random.Generator) -> _Warp:
 def _backoff_warp(g: _Gait, p: SimParams, rng: np.random.Generator) -> _Warp:
     a, b = g.touching
     front_on = float(g.leg_on[0][_IS_FRONT].max())
-    u_in = front_on + rng.uniform(0.2, 0.6) * g.period * g.beta  # both front hooves on
-    u_in = min(u_in, 0.5 * (a + g.full[0]) if g.full[0] > a else u_in)
+    # She backs off somewhere between having both front hooves on and (almost) her whole weight:
+    # deep enough and her tag passes the antenna, so she is read on both approaches.
+    u_lo = front_on + 0.2 * g.period * g.beta
+    u_hi = a + 0.9 * (g.full[0] - a)
+    u_lo = min(u_lo, 0.5 * (a + g.full[0]))
+    u_in = rng.uniform(u_lo, max(u_hi, u_lo))
     pause1 = rng.uniform(0.3, 1.0)
     u_out = a - rng.uniform(0.3, 1.0)
     back_s = (u_in - u_out) / p.backoff_speed_ratio
@@ -856,18 +869,20 @@ def _schedule_follower(
 
 
 def _reads(c: _Cow, p: SimParams, rng: np.random.Generator) -> tuple[float, ...]:
+    """Tag reads: one (possibly missed or repeated) each time the tag enters the antenna field."""
     u = (p.antenna_x_m - p.head_offset_m) / c.gait.v
-    t = c.warp.first_at_or_after(u)
-    latency = rng.uniform(0.0, p.read_latency_max_s)
-    missed = rng.uniform() < p.p_missed_read
-    n_rep = 0
-    if rng.uniform() < p.p_repeated_read:
-        n_rep = 1 + int(rng.uniform() < 0.3)
-    delays = rng.uniform(p.repeat_delay_min_s, p.repeat_delay_max_s, size=n_rep)
-    if t is None or missed:
-        return ()
-    t0 = c.t_c + t + latency
-    return (t0, *(t0 + np.cumsum(delays)).tolist())
+    out: list[float] = []
+    for t in c.warp.crossings(u, True):
+        latency = rng.uniform(0.0, p.read_latency_max_s)
+        missed = rng.uniform() < p.p_missed_read
+        n_rep = 0
+        if rng.uniform() < p.p_repeated_read:
+            n_rep = 1 + int(rng.uniform() < 0.3)
+        delays = rng.uniform(p.repeat_delay_min_s, p.repeat_delay_max_s, size=n_rep)
+        if not missed:
+            t0 = c.t_c + t + latency
+            out += [t0, *(t0 + np.cumsum(delays)).tolist()]
+    return tuple(sorted(out))
 
 
 # --------------------------------------------------------------------------- public API
@@ -1049,7 +1064,7 @@ def simulate_session(
             v = float(rng.uniform(p.speed_min_m_s, p.speed_max_m_s))
             g = _sample_gait(weight, v, p, rng)
             r2 = rng.uniform()
-            if r2 < p.p_stop and g.full[1] > g.full[0]:
+            if r2 < p.p_stop and g.standable[1] > g.standable[0]:
                 warp, kind = _stop_warp(g, rng.uniform(p.stop_min_s, p.stop_max_s), rng), "stop"
             elif r2 < p.p_stop + p.p_backoff:
                 warp, kind = _backoff_warp(g, p, rng), "backoff"
@@ -1118,7 +1133,8 @@ def simulate_crossing(
     rng = np.random.default_rng(seed)
     g = _sample_gait(float(weight_kg), float(speed_m_s), p, rng)
     if kind == "stop":
-        _check(g.full[1] > g.full[0], "this cow never has four legs on the platform; cannot stop")
+        _check(g.standable[1] > g.standable[0],
+               "this cow never has four hooves on the platform at once; she cannot stop on it")
         warp = _stop_warp(g, stop_s, rng)
     elif kind == "backoff":
         warp = _backoff_warp(g, p, rng)

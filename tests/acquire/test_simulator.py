@@ -209,35 +209,47 @@ def test_platform_rings_at_its_natural_frequency():
         assert abs(fr[sel][np.argmax(spec[sel])] - f) < 1.5
 
 
-def test_stop_on_platform_is_a_long_quiet_whole_weight_interval():
-    s = simulate_crossing(2, 680.0, 0.6, SimParams(noise_kg=0.5), kind="stop", stop_s=5.0)
-    c = s.cows[0]
-    assert c.kind == "stop"
-    ((a, b),) = c.alone_full_s
-    assert b - a > 5.0
-    # the quietest 3 s inside the alone window is the cow standing still
-    x = _window(s, a, b)
-    w = int(3 * s.rate_hz)
-    sds = [x[i:i + w].std() for i in range(0, x.size - w, 10)]
-    i = int(np.argmin(sds)) * 10
-    assert sds[i // 10] < 0.02 * 680
-    assert abs(x[i:i + w].mean() - 680.0) < 0.01 * 680
+@pytest.mark.parametrize("speed", [0.3, 0.6, 0.9])
+def test_stop_on_platform_is_a_long_quiet_whole_weight_interval(speed):
+    for seed in range(6):
+        s = simulate_crossing(seed, 680.0, speed, kind="stop", stop_s=4.0)
+        c = s.cows[0]
+        assert c.kind == "stop"
+        ((a, b),) = c.alone_full_s
+        assert b - a > 4.0
+        # the quietest 3 s inside the alone window is the cow standing on all four legs
+        x = _window(s, a, b)
+        w = int(3 * s.rate_hz)
+        sds = [x[i:i + w].std() for i in range(0, x.size - w, 10)]
+        i = int(np.argmin(sds))
+        assert sds[i] < 0.02 * 680
+        assert abs(x[10 * i:10 * i + w].mean() - 680.0) < 0.01 * 680
 
 
 def test_backoff_steps_on_leaves_then_crosses():
-    s = simulate_crossing(3, 640.0, 0.5, kind="backoff")
-    c = s.cows[0]
-    assert c.kind == "backoff"
-    ((a, _),) = c.alone_full_s
-    x = _window(s, c.t_on_s, a)
-    t = s.t_s[_idx(s, c.t_on_s):_idx(s, a)]
-    # she first loads the platform with her front legs, then it is empty again before she crosses
-    loaded = np.flatnonzero(x > 0.3 * 640)
-    assert loaded.size > 0
-    empty = np.flatnonzero(np.abs(x[loaded[0]:]) < 5.0) + loaded[0]
-    assert empty.size > 0.5 * s.rate_hz
-    assert t[empty[-1]] < a
-    assert x[empty[-1]:].max() > 0.3 * 640  # and loads it again to cross
+    p = SimParams(p_missed_read=0.0, p_repeated_read=0.0)
+    read_on_first_approach = 0
+    for seed in range(8):
+        s = simulate_crossing(seed, 640.0, 0.5, p, kind="backoff")
+        c = s.cows[0]
+        assert c.kind == "backoff"
+        ((a, _),) = c.alone_full_s
+        x = _window(s, c.t_on_s, a)
+        t = s.t_s[_idx(s, c.t_on_s):_idx(s, a)]
+        # she first loads the platform with her front legs, then it is empty again before she
+        # crosses
+        loaded = np.flatnonzero(x > 0.3 * 640)
+        assert loaded.size > 0
+        empty = np.flatnonzero(np.abs(x[loaded[0]:]) < 5.0) + loaded[0]
+        assert empty.size > 0.5 * s.rate_hz
+        t_back, t_again = t[empty[0]], t[empty[-1]]
+        assert t_again < a
+        assert x[empty[-1]:].max() > 0.3 * 640  # and loads it again to cross
+        reads = np.array(c.tag_read_times_s)
+        assert np.sum(reads > t_again) == 1  # read once as she crosses
+        read_on_first_approach += int(np.sum(reads < t_back))
+    # backing off after the tag passed the antenna gives a second read of the same cow
+    assert 0 < read_on_first_approach < 8
 
 
 # ------------------------------------------------------------------ traffic and truth
@@ -417,7 +429,7 @@ def test_missed_and_repeated_reads_at_configured_rates():
 
 
 def test_no_misses_no_repeats_gives_one_read_per_cow():
-    p = SimParams(p_missed_read=0.0, p_repeated_read=0.0)
+    p = SimParams(p_missed_read=0.0, p_repeated_read=0.0, p_backoff=0.0)
     s = simulate_session(8, n_cows=24, params=p)
     assert all(len(c.tag_read_times_s) == 1 for c in s.cows)
     assert len(s.tag_ids) == 24
