@@ -787,7 +787,7 @@ def _stage_sequence(a: _Cow, b: _Cow) -> str:
     """Stage string of thesis §5.2 between ``a``'s last alone "2" and ``b``'s first alone "2"."""
     ivs = [a.touching, a.full, b.touching, b.full]
     edges = sorted({x for iv in ivs for seg in iv for x in seg})
-    states = []
+    states: list[tuple[int, ...]] = []
     for e0, e1 in zip(edges[:-1], edges[1:], strict=True):
         m = 0.5 * (e0 + e1)
         st = []
@@ -937,7 +937,7 @@ def _render(cows: list[_Cow], p: SimParams, rng: np.random.Generator, t_end: flo
             stat = g.static_force(u) * (1 + p.sway_frac * np.sin(2 * np.pi * p.sway_hz * (tl - s0)))
             f = (1 - a) * f + a * stat
         mech[i0:i1] += f
-        slope_sign = np.sign(np.diff(c.warp.tau))
+        slopes = np.diff(c.warp.tau) / np.diff(c.warp.t)  # gait seconds per real second
         for j in range(4):
             ks = np.arange(g.k_first[j], g.k_last[j] + 1)
             tds = g.period * (ks + _PHASES[j] + g.phi0)
@@ -946,9 +946,8 @@ def _render(cows: list[_Cow], p: SimParams, rng: np.random.Generator, t_end: flo
                 hits = c.warp.crossings(float(u_td), True)
                 hits += c.warp.crossings(float(u_lo), False)
                 for h in hits:
-                    seg = np.searchsorted(c.warp.t, h, side="right") - 1
-                    seg = min(max(seg, 0), slope_sign.size - 1)
-                    speed = abs(np.diff(c.warp.tau)[seg] / np.diff(c.warp.t)[seg])
+                    seg = int(np.searchsorted(c.warp.t, h, side="right")) - 1
+                    speed = abs(slopes[min(max(seg, 0), slopes.size - 1)])
                     strike_t.append(c.t_c + h)
                     strike_a.append(amp * (g.v * speed) ** 2)
     if strike_t:
