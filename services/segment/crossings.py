@@ -714,12 +714,25 @@ class Segmenter:
         # which the load rises by a pair of legs (gait swings, averaged over a detector
         # window, rise far less; the departing cow's legs only make it fall).  Cutting
         # there keeps the "1+1" stage, which can weigh like this cow, out of her section.
+        ref = self.reference_weight(ep.sec_tag) if ep.sec_tag is not None else None
+        if ref is not None and not (math.isfinite(ref) and ref > 0):
+            ref = None
         b_cut = b
+        rejected_rise = False  # a rise before the read was this cow's own hind-on
         if right_kind == "tag":
+            # Her own hind-on is a rise of the same size, and the next cow's step-on can hide
+            # behind this cow's front legs leaving at the same moment; so a rise only counts
+            # as the next step-on if this cow still has an acceptable plateau before it.
             for k in reversed(peaks):
-                if ep.sec_cut < k <= b and self._rise(ep, k, lo, hi) >= self.params.step_on_rel * level:
+                if not (ep.sec_cut < k <= b
+                        and self._rise(ep, k, lo, hi) >= self.params.step_on_rel * level):
+                    continue
+                before = [sub for sub in subs
+                          if ep.sec_cut <= (sub.start + sub.end) // 2 and sub.end <= k]
+                if any(self.cost.judge(sub, ref)[0] for sub in before):
                     b_cut = k
                     break
+                rejected_rise = True
         if b_cut != b:
             # the two step-ons bound this cow's stretch: no subsection may straddle them
             subs, _, _ = self._subsections(ep, lo, hi, lo_kind, hi_kind, [*forced, b_cut])
@@ -729,15 +742,27 @@ class Segmenter:
             # the ear: when her tag is read her hind legs are not on yet, so she cannot be
             # alone with four legs before the read
             mine = [self._clip_core(ep, sub, a + self._guard) for sub in mine]
-        ref = self.reference_weight(ep.sec_tag) if ep.sec_tag is not None else None
-        if ref is not None and not (math.isfinite(ref) and ref > 0):
-            ref = None
         crowded = ep.n_reads >= 2
         for pk in peaks:
             if a <= pk < b:
                 self._transients.append(self._time(pk))
         chosen, reason = self._choose(mine, ref, crowded)
-        if chosen is not None and crowded:
+        leader = ep.sec_cut == ep.start and ep.left == "empty"
+        if chosen is not None and crowded and b_cut == b and rejected_rise:
+            # the next cow's step-on was not seen (it coincided with this cow's front legs
+            # leaving), so the right end may hold the "1+1" stage; only a leader, whose
+            # left end is her own hind-on, can still be weighed: on her first stretch
+            if leader:
+                last = chosen.core_start + max(1, self.cost.min_len - 2 * self._guard)
+                if last < chosen.core_end:
+                    chosen = self._recore(ep, replace(chosen, core_end=last))
+                reason += ("; next cow's step-on not seen: leader kept on the leftmost "
+                           "min_alone_s-long stretch")
+            else:
+                chosen, reason = None, (reason + "; but the next cow's step-on was not seen "
+                                        "and the previous cow's overlap may precede: both "
+                                        "ends are uncertain, not weighed")
+        elif chosen is not None and crowded:
             # A crowd leaves the previous cow's overlap stages ("1+1", "1+2") at the left
             # end of a plateau when they weigh alike; the right end, cut by the next cow's
             # step-on, is reliable.  §5.2: "2" comes last, so keep only the rightmost
@@ -788,6 +813,14 @@ class Segmenter:
         if not core.size:
             return replace(sub, core_start=j0, core_end=j0)
         return replace(sub, core_start=j0, mean_kg=float(core.mean()), std_kg=float(core.std()))
+
+    def _recore(self, ep: _Episode, sub: Subsection) -> Subsection:
+        """``sub`` with mean and std recomputed over its (changed) core."""
+        core = np.array(self._f[sub.core_start - self._base : sub.core_end - self._base])
+        core = core[np.isfinite(core)] - ep.zero_kg
+        if not core.size:
+            return sub
+        return replace(sub, mean_kg=float(core.mean()), std_kg=float(core.std()))
 
     def _rise(self, ep: _Episode, k: int, lo: int, hi: int) -> float:
         """Mean load in the detector window after transient ``k`` minus the one before, kg."""
