@@ -80,6 +80,10 @@ TOPOLOGY: tuple[Key, ...] = (
         ("store", "view", "up"), m.Health),
     Key("reference", "walkweigh/{farm}/herd/reference/{tag}", Kind.QUERY, "store",
         ("segment",), m.ReferenceWeight),
+    Key("cow_history", "walkweigh/{farm}/herd/history/{tag}", Kind.QUERY, "store",
+        ("view",), m.CowHistory),
+    Key("herd_latest", "walkweigh/{farm}/herd/latest", Kind.QUERY, "store",
+        ("view",), m.HerdLatest),
 )
 
 KEYS: dict[str, Key] = {k.name: k for k in TOPOLOGY}

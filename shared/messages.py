@@ -284,6 +284,84 @@ class ReferenceWeight(Message, frozen=True, kw_only=True):
     source: str
 
 
+class CowDay(msgspec.Struct, frozen=True, kw_only=True):
+    """One day of a cow's history: robust weight of that day's accepted passes.
+
+    Attributes
+    ----------
+    day : str
+        ISO date (``2026-12-14``), the farm's day.
+    weight_kg : float
+        Robust (median) weight of the day's passes flagged ``ok``, kg.
+    passes : int
+        Passes that day the history filter accepted.
+    """
+
+    day: str
+    weight_kg: float
+    passes: int
+
+
+class CowAlert(msgspec.Struct, frozen=True, kw_only=True):
+    """A weight loss over a window larger than allowed (``services.store.history``)."""
+
+    start_day: str
+    end_day: str
+    start_kg: float
+    end_kg: float
+    loss_fraction: float
+
+
+class CowHistory(Message, frozen=True, kw_only=True):
+    """Reply to a cow-history query: daily weights, 7-day trend and loss alerts of one cow.
+
+    Attributes
+    ----------
+    tag : str
+        The cow asked about.
+    passes, outliers : int
+        Weighings of the cow with a weight, and how many the history filter flagged.
+    latest_kg : float or None
+        Latest daily weight, kg.
+    trend_kg_per_day : float or None
+        Robust slope of the daily weights over the last 7 days, kg/day (None: too few days).
+    reference_kg : float or None
+        Herd-file reference weight, kg.
+    days : list[CowDay]
+        Daily weights, oldest first.
+    alerts : list[CowAlert]
+        Loss episodes, oldest first.
+    """
+
+    SCHEMA: ClassVar[str] = "walkweigh.CowHistory/1"
+    tag: str
+    passes: int
+    outliers: int
+    latest_kg: float | None
+    trend_kg_per_day: float | None
+    reference_kg: float | None
+    days: list[CowDay] = []
+    alerts: list[CowAlert] = []
+
+
+class CowLatest(msgspec.Struct, frozen=True, kw_only=True):
+    """One line of the herd table: a cow's latest weight, trend and alert state."""
+
+    tag: str
+    last_pass_t_ns: int
+    latest_kg: float | None
+    latest_day: str
+    trend_kg_per_day: float | None
+    alert: CowAlert | None = None
+
+
+class HerdLatest(Message, frozen=True, kw_only=True):
+    """Reply to a herd query: every cow's latest weight (``cows`` sorted by tag)."""
+
+    SCHEMA: ClassVar[str] = "walkweigh.HerdLatest/1"
+    cows: list[CowLatest] = []
+
+
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     SampleBatch,
     TagRead,
@@ -292,6 +370,8 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     DetectorTrace,
     Health,
     ReferenceWeight,
+    CowHistory,
+    HerdLatest,
 )
 BY_SCHEMA: dict[str, type[Message]] = {t.SCHEMA: t for t in MESSAGE_TYPES}
 
