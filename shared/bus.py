@@ -15,6 +15,7 @@ import time
 from collections.abc import Callable
 
 import zenoh
+import zenoh.ext
 
 from shared import messages as m
 from shared.config import BusSettings
@@ -63,8 +64,21 @@ def open_session(bus: BusSettings) -> zenoh.Session:
     return zenoh.open(zenoh_config(bus))
 
 
+#: Messages each publisher keeps per key for subscribers that ask for history (the store after a
+#: restart): at the default 5 sample batches a second, about 15 minutes of raw samples.
+DEFAULT_CACHE = 5000
+#: How often an advanced publisher announces its last sequence number, seconds: lets a
+#: subscriber detect (and fetch from the cache) a last sample it missed.
+HEARTBEAT_S = 0.5
+
+
 class Publisher:
     """A typed publisher on one key that stamps consecutive sequence numbers.
+
+    By default it is a Zenoh advanced publisher (``zenoh.ext``, marked unstable) that keeps
+    its last ``cache`` messages and makes itself detectable, so a subscriber declared with
+    ``recover=True`` (the store) receives what was published while it was down, once it is
+    back. Ordinary subscribers see an ordinary publication.
 
     Parameters
     ----------
@@ -72,11 +86,25 @@ class Publisher:
         Open session.
     key : str
         Concrete key expression.
+    cache : int
+        Messages kept for late or restarted subscribers (>= 0); 0: a plain publisher.
     """
 
-    def __init__(self, session: zenoh.Session, key: str) -> None:
+    def __init__(self, session: zenoh.Session, key: str, cache: int = DEFAULT_CACHE) -> None:
+        if cache < 0:
+            raise ValueError(f"cache must be >= 0 messages, got {cache!r}")
         self.key = key
-        self._pub = session.declare_publisher(key)
+        self.cache = cache
+        # A plain publisher answers matching_status (the advanced one has none); it also
+        # carries the puts when there is no cache.
+        self._plain = session.declare_publisher(key)
+        self._adv = None
+        if cache:
+            self._adv = zenoh.ext.declare_advanced_publisher(
+                session, key, cache=zenoh.ext.CacheConfig(cache),
+                sample_miss_detection=zenoh.ext.MissDetectionConfig(
+                    heartbeat=HEARTBEAT_S, sporadic_heartbeat=None),
+                publisher_detection=True)
         self._seq = 0
         self._lock = threading.Lock()
 
@@ -89,20 +117,39 @@ class Publisher:
 
     def put(self, msg: m.Message) -> None:
         """Publish one message (its ``seq`` must come from :meth:`next_seq`)."""
-        self._pub.put(m.encode(msg))
+        (self._adv or self._plain).put(m.encode(msg))
 
     def wait_matching(self, timeout_s: float) -> bool:
         """Wait until a subscriber matches this key; False when none did in time."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            if self._pub.matching_status.matching:
+            if self._plain.matching_status.matching:
                 return True
             time.sleep(0.02)
         return False
 
     def undeclare(self) -> None:
         """Withdraw the publisher."""
-        self._pub.undeclare()
+        if self._adv is not None:
+            self._adv.undeclare()
+        self._plain.undeclare()
+
+
+def declare_subscriber(session: zenoh.Session, key: str, callback: Callable[[zenoh.Sample], None],
+                       recover: bool = False) -> object:
+    """Declare a raw-sample subscriber; with ``recover`` also fetch what it missed.
+
+    A recovering subscriber (``zenoh.ext`` advanced subscriber) asks every cached publisher
+    (:class:`Publisher`) for its cache when it starts and whenever a new publisher appears,
+    and fetches samples it detects it missed. Samples it already had before a restart come
+    again: the caller de-duplicates (messages carry ``seq`` and ``t_ns``).
+    """
+    if not recover:
+        return session.declare_subscriber(key, callback)
+    return zenoh.ext.declare_advanced_subscriber(
+        session, key, callback,
+        history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
+        recovery=zenoh.ext.RecoveryConfig(periodic_queries=None, heartbeat=True))
 
 
 def subscribe(
@@ -111,11 +158,13 @@ def subscribe(
     kind: type[m.Message],
     handler: Callable[[str, m.Message], None],
     on_error: Callable[[str, Exception], None] | None = None,
-) -> zenoh.Subscriber:
+    recover: bool = False,
+) -> object:
     """Subscribe to a key and hand each decoded message to ``handler(key, msg)``.
 
     A payload that does not decode as ``kind`` is not passed on: ``on_error(key, exc)`` is
-    called (or a warning logged), so one bad publisher cannot crash a service.
+    called (or a warning logged), so one bad publisher cannot crash a service. With
+    ``recover``, see :func:`declare_subscriber`.
     """
 
     def _on_sample(sample: zenoh.Sample) -> None:
@@ -133,7 +182,7 @@ def subscribe(
         except Exception:
             log.exception("handler for %s failed", key_str)
 
-    return session.declare_subscriber(key, _on_sample)
+    return declare_subscriber(session, key, _on_sample, recover)
 
 
 def query(session: zenoh.Session, key: str, kind: type[m.Message], timeout_s: float) -> m.Message | None:

@@ -1,4 +1,16 @@
-"""The store service shell: record every key to MCAP, every weight to the database, answer queries."""
+"""The store service shell: record every key to MCAP, every weight to the database, answer queries.
+
+Nothing published while the store is down is lost: it subscribes with ``recover``
+(:func:`shared.bus.declare_subscriber`), so on start it receives what every publisher still
+holds in its cache (:class:`shared.bus.Publisher`), then fetches any sample it sees it missed.
+What it had already recorded before a crash comes again; it is recognised by
+``(key, seq, t_ns)`` against the newest recordings (read at start, complete chunks only: what
+the killed writer had not flushed is recorded again, from the cache) and skipped. The
+database stores a weighing once by its own key.
+
+Queries (``shared/keys.py``): a cow's reference weight, her history (daily weights, trend,
+alerts) and the herd's latest weights. An unknown tag gets an error reply, not an empty one.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +18,8 @@ import argparse
 import logging
 import queue
 import threading
+import time
+from collections import deque
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -13,11 +27,12 @@ import msgspec
 import zenoh
 
 from services.store.db import Database, Weighing
+from services.store.reports import CowReport, cow_report, history_message, latest_message
 from shared import bus
 from shared import messages as m
 from shared.config import Settings
 from shared.keys import KEYS, key_for_topic, scale_prefix
-from shared.recording import RotatingRecorder
+from shared.recording import ReadReport, RotatingRecorder, read_records
 from shared.service import (
     Health,
     add_common_args,
@@ -27,6 +42,11 @@ from shared.service import (
 )
 
 log = logging.getLogger("walkweigh.store")
+
+#: Newest recordings read at start to recognise messages recorded before a restart.
+SEED_FILES = 3
+#: Message identities remembered for de-duplication (about a day of raw batches).
+SEEN_LIMIT = 500_000
 
 
 def recordings_dir(settings: Settings) -> Path:
@@ -42,13 +62,86 @@ class _Header(msgspec.Struct):
 _HEADER = msgspec.json.Decoder(_Header)
 
 
+class _Seen:
+    """Identities ``(topic, seq, t_ns)`` of recorded messages, the oldest forgotten first."""
+
+    def __init__(self, limit: int = SEEN_LIMIT) -> None:
+        self._set: set[tuple[str, int, int]] = set()
+        self._order: deque[tuple[str, int, int]] = deque()
+        self._limit = limit
+
+    def add(self, ident: tuple[str, int, int]) -> bool:
+        """Remember ``ident``; False if it was already known."""
+        if ident in self._set:
+            return False
+        self._set.add(ident)
+        self._order.append(ident)
+        if len(self._order) > self._limit:
+            self._set.discard(self._order.popleft())
+        return True
+
+    def __len__(self) -> int:
+        return len(self._set)
+
+
+def seed_seen(folder: Path, seen: _Seen, files: int = SEED_FILES) -> int:
+    """Remember every message of the newest ``files`` recordings in ``folder``; return how many."""
+    paths = sorted(folder.glob("*.mcap"), key=lambda p: (p.stat().st_mtime, p.name))[-files:]
+    n = 0
+    for path in paths:
+        report = ReadReport()
+        try:
+            for rec in read_records(path, report=report):
+                head = _HEADER.decode(rec.data)
+                seen.add((rec.topic, head.seq, head.t_ns))
+                n += 1
+        except (ValueError, OSError, msgspec.DecodeError) as exc:
+            log.warning("could not read %s for de-duplication: %s", path, exc)
+        if report.truncated:
+            log.warning("%s was cut short (writer killed); messages it lost come again from the "
+                        "publishers' caches", path.name)
+    return n
+
+
+class _Reports:
+    """Cows' reports computed on demand, kept until a new weighing of the cow arrives."""
+
+    def __init__(self, db: Database, lock: threading.Lock) -> None:
+        self._db = db
+        self._lock = lock
+        self._cache: dict[str, CowReport] = {}
+
+    def invalidate(self, tag: str | None) -> None:
+        if tag is not None:
+            self._cache.pop(tag, None)
+
+    def cow(self, tag: str) -> CowReport:
+        with self._lock:
+            r = self._cache.get(tag)
+            if r is None:
+                r = self._cache[tag] = cow_report(self._db, tag)
+            return r
+
+    def herd(self) -> list[CowReport]:
+        with self._lock:
+            tags = self._db.tags()
+        return [self.cow(t) for t in tags]
+
+
 def main(session, settings: Settings, stop: threading.Event) -> int:
     """Record and store until ``stop`` is set; then finish the recording."""
     b, st = settings.bus, settings.store
     health = Health(session, settings, "store")
     db = Database(st.database_path())
     db_lock = threading.Lock()
-    recorder = RotatingRecorder(recordings_dir(settings), b.scale, rotate_s=st.rotate_s,
+    reports = _Reports(db, db_lock)
+    folder = recordings_dir(settings)
+    folder.mkdir(parents=True, exist_ok=True)
+    seen = _Seen()
+    n_seed = seed_seen(folder, seen)
+    if n_seed:
+        log.info("%d messages already recorded will not be recorded again", n_seed)
+    recorder = RotatingRecorder(folder, b.scale, rotate_s=st.rotate_s,
                                 rotate_bytes=int(st.rotate_mb * 2**20), flush_s=st.flush_s)
     inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=100_000)
 
@@ -58,16 +151,49 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         except queue.Full:
             health.count("dropped_inbox_full")
 
+    def _tag_of(q: zenoh.Query) -> str:
+        return str(q.key_expr).rsplit("/", 1)[-1]
+
     def on_reference(q: zenoh.Query) -> None:
-        tag = str(q.key_expr).rsplit("/", 1)[-1]
+        tag = _tag_of(q)
         with db_lock:
             kg, source = db.reference_weight(tag)
-        reply = m.ReferenceWeight(seq=0, t_ns=0, tag=tag, weight_kg=kg, source=source)
+        reply = m.ReferenceWeight(seq=0, t_ns=time.time_ns(), tag=tag, weight_kg=kg, source=source)
         health.count("reference_replies")
         q.reply(q.key_expr, m.encode(reply))
 
-    sub = session.declare_subscriber(scale_prefix(b.farm, b.scale), on_sample)
-    qbl = session.declare_queryable(KEYS["reference"].expr(b.farm, tag="*"), on_reference)
+    def on_history(q: zenoh.Query) -> None:
+        tag = _tag_of(q)
+        try:
+            r = reports.cow(tag)
+        except Exception as exc:  # noqa: BLE001 - a query must get an answer, never kill the store
+            log.exception("history of %s failed", tag)
+            q.reply_err(f"history of {tag} failed: {exc}".encode())
+            return
+        if not r.passes and r.reference_kg is None:
+            health.count("history_unknown_tag")
+            q.reply_err(f"unknown tag {tag}: no weighing and no herd entry".encode())
+            return
+        health.count("history_replies")
+        q.reply(q.key_expr, m.encode(history_message(r, time.time_ns())))
+
+    def on_latest(q: zenoh.Query) -> None:
+        try:
+            herd = reports.herd()
+        except Exception as exc:  # noqa: BLE001
+            log.exception("herd query failed")
+            q.reply_err(f"herd query failed: {exc}".encode())
+            return
+        health.count("herd_replies")
+        q.reply(q.key_expr, m.encode(m.HerdLatest(
+            seq=0, t_ns=time.time_ns(), cows=[latest_message(r) for r in herd])))
+
+    sub = bus.declare_subscriber(session, scale_prefix(b.farm, b.scale), on_sample, recover=True)
+    queryables = [
+        session.declare_queryable(KEYS["reference"].expr(b.farm, tag="*"), on_reference),
+        session.declare_queryable(KEYS["cow_history"].expr(b.farm, tag="*"), on_history),
+        session.declare_queryable(KEYS["herd_latest"].expr(b.farm), on_latest),
+    ]
 
     def handle(topic: str, data: bytes) -> None:
         key = key_for_topic(topic)
@@ -80,6 +206,9 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         except msgspec.DecodeError as exc:
             health.count("rejected_payload")
             log.warning("not recording a payload on %s: %s", topic, exc)
+            return
+        if not seen.add((topic, head.seq, head.t_ns)):
+            health.count("duplicates_skipped")
             return
         recorder.write(topic, key.message.SCHEMA, data, head.t_ns, head.t_ns, head.seq)
         health.count("recorded")
@@ -97,9 +226,10 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
                     weight_kg=w.weight_kg, uncertainty_kg=w.uncertainty_kg, method=w.method,
                     status=w.status, crowded=w.crowded,
                     recording=recorder.current.name if recorder.current else "")])
+                reports.invalidate(w.tag)
             health.count("weights_stored" if new else "weights_duplicate")
 
-    health.set("ok", f"recording to {recordings_dir(settings)}")
+    health.set("ok", f"recording to {folder}")
     try:
         while not stop.is_set():
             try:
@@ -115,7 +245,8 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
             except queue.Empty:
                 break
     finally:
-        qbl.undeclare()
+        for qbl in queryables:
+            qbl.undeclare()
         recorder.close()
         db.close()
     return 0
