@@ -100,11 +100,12 @@ its average over whole strides is her weight.  It starts while the last hind hoo
 floor onto the platform and ends when the first front hoof lands beyond it, so it is up to
 ``2 S (1 - beta)`` longer than "every leg's current placement is on the platform".
 
-Measured with the defaults (``tests/acquire/test_simulator.py``; seeds 0-9): a 762 kg cow reads
-about 732-778 kg at 0.2 m/s and 640-900 kg at 0.7-0.8 m/s (thesis §4.3: 725-775 and 630-865);
-the whole-stride mean while alone is within 0.05 % of the weight (noise, drift, heel strikes and
-ringing included); alone with four legs lasts 2.6-5.1 s (median 3.8 s) at 0.2 m/s and
-0.5-1.1 s (median 0.9 s) at 1.0 m/s; a 24 h session (1152 cows at 100 Hz) takes about 3 s.
+Measured with the defaults (``simulate_crossing`` seeds 0-29, as in
+``tests/acquire/test_simulator.py``): a 762 kg cow reads about 732-778 kg at 0.2 m/s and
+640-895 kg at 0.7-0.8 m/s (thesis §4.3: 725-775 and 630-865); the whole-stride mean while alone
+is within 0.15 % of the weight (noise, drift, heel strikes and ringing included); alone with four
+legs lasts 2.6-5.1 s (median 3.8 s) at 0.2 m/s and 0.5-1.1 s (median 0.9 s) at 1.0 m/s.  A 24 h
+session (1152 cows at 100 Hz, 8.6 M samples) takes about 3 s on one core.
 
 All times in :class:`CowTruth` and :class:`SimSession` are seconds from sample 0 unless named
 ``*_ns``.  Randomness comes only from ``np.random.default_rng(seed)``: same seed, same output.
