@@ -43,7 +43,8 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def run_session(seed, args, seg_kw):
-    sim = SimParams(rate_hz=args.rate)
+    sim = SimParams(rate_hz=args.rate, **{k: float(v) for k, v in
+                                          (a.split("=", 1) for a in args.sim)})
     s = simulate_session(seed, n_cows=args.cows, params=sim)
     rng = np.random.default_rng(10_000 + seed)
     refs = {}
@@ -128,6 +129,8 @@ def main() -> None:
     ap.add_argument("--filter-window-s", type=float, default=None)
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                     help="any other SegmenterParams field (float), e.g. merge_rel=0.05")
+    ap.add_argument("--sim", action="append", default=[], metavar="NAME=VALUE",
+                    help="SimParams field (float) to perturb the physics, e.g. noise_kg=3")
     args = ap.parse_args()
     seg_kw = {k: float(v) for k, v in (a.split("=", 1) for a in args.param)}
     if args.detector_window_s is not None:
