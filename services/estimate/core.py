@@ -34,6 +34,7 @@ from services.estimate.fuzzy import estimate_fuzzy
 from services.estimate.harmonic import estimate_harmonic
 from services.estimate.mlp import estimate_mlp_default
 from services.estimate.pendulum import estimate_pendulum
+from services.estimate.periodic import estimate_cycles
 
 __all__ = [
     "DEFAULT_METHOD",
@@ -59,6 +60,7 @@ ESTIMATORS: dict[str, Estimator] = {
     "pendulum": estimate_pendulum,
     "mlp": estimate_mlp_default,
     "harmonic": estimate_harmonic,
+    "cycles": estimate_cycles,
 }
 
 #: Method used when none is asked for: "harmonic", chosen by measurement. On the true alone-full

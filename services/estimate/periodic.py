@@ -1,0 +1,219 @@
+"""Whole-cycle estimator: the mean over an integer number of gait periods.
+
+Beyond the thesis. The vertical force of a cow walking steadily is periodic with the step
+period ``P`` (thesis section 6.1: one force oscillation per step), and the force averaged over any
+whole number of periods is her weight, whatever the waveform (sharp stance peaks, heel strikes,
+ringing excited by every touchdown all repeat with the gait). A mean-plus-few-harmonics model
+cannot represent a sharp waveform exactly, so its constant term is biased when the interval holds
+a non-integer number of cycles; the whole-cycle mean has no such bias.
+
+The period is found with the squared difference function of YIN (de Cheveigne and Kawahara,
+2002), ``d(tau) = mean_t (x[t + tau] - x[t])**2``, which vanishes at the period for any periodic
+waveform, refined to a fraction of a sample by a parabola through the minimum. The weight is the
+average of all sliding means with window ``k P`` (``k`` the largest whole number of periods that
+leaves room to slide), computed exactly at fractional window lengths from the cumulative integral
+of the piecewise-constant samples.
+
+When the interval is too short to hold a period plus some overlap, or the signal is not periodic
+enough (``d`` at the best lag is not clearly below its average, e.g. a standing cow whose force is
+flat, or pure noise), the estimate falls back to the gait-harmonic estimator.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.estimate._base import (
+    STATUS_LOW_CONFIDENCE,
+    STATUS_OK,
+    WeightEstimate,
+    prepare,
+)
+from services.estimate.harmonic import estimate_harmonic
+
+
+@dataclass(frozen=True)
+class CycleParams:
+    """Settings of the whole-cycle estimator.
+
+    Attributes
+    ----------
+    period_min_s, period_max_s : float
+        Search range of the gait (step) period in s, ``0 < period_min_s < period_max_s``.
+    min_overlap : float
+        Fewest samples compared at a lag, as a fraction of the lag, > 0: ``d(tau)`` needs that
+        many pairs to be meaningful, so an interval must hold ``(1 + min_overlap)`` periods.
+    max_dip_ratio : float
+        ``d`` at the chosen lag must be below this fraction of the mean of ``d`` over the
+        searched lags, in (0, 1); above it the signal is not periodic enough.
+
+    """
+
+    period_min_s: float = 0.2
+    period_max_s: float = 2.5
+    min_overlap: float = 0.25
+    max_dip_ratio: float = 0.3
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.period_min_s < self.period_max_s:
+            raise ValueError(
+                f"need 0 < period_min_s < period_max_s, got {self.period_min_s}, {self.period_max_s}"
+            )
+        if self.min_overlap <= 0.0:
+            raise ValueError(f"min_overlap must be > 0, got {self.min_overlap}")
+        if not 0.0 < self.max_dip_ratio < 1.0:
+            raise ValueError(f"max_dip_ratio must be in (0, 1), got {self.max_dip_ratio}")
+
+
+@dataclass(frozen=True)
+class CycleFit:
+    """Period and whole-cycle mean of one interval.
+
+    Attributes
+    ----------
+    period_s : float
+        Estimated gait period, s.
+    n_periods : int
+        Whole periods in the averaging window.
+    weight_kg : float
+        Mean of the sliding whole-cycle means, kg.
+    spread_kg : float
+        Standard deviation of the sliding whole-cycle means, kg (zero for a perfectly periodic
+        signal without noise).
+    dip_ratio : float
+        ``d(period) / mean(d)``; small for a clearly periodic signal.
+
+    """
+
+    period_s: float
+    n_periods: int
+    weight_kg: float
+    spread_kg: float
+    dip_ratio: float
+
+
+def _interp_nans(x: np.ndarray) -> np.ndarray:
+    bad = ~np.isfinite(x)
+    if not bad.any():
+        return x
+    idx = np.arange(x.size)
+    out = x.copy()
+    out[bad] = np.interp(idx[bad], idx[~bad], x[~bad])
+    return out
+
+
+def _sliding_means(x: np.ndarray, window: float) -> np.ndarray:
+    """Means over ``[s, s + window)`` for integer ``s``, exact for fractional windows.
+
+    The samples are read as piecewise constant over unit intervals, whose running integral is
+    piecewise linear and is interpolated exactly.
+    """
+    c = np.concatenate(([0.0], np.cumsum(x)))
+    starts = np.arange(0, int(np.floor(x.size - window)) + 1, dtype=float)
+    ends = starts + window
+    c_end = np.interp(ends, np.arange(c.size, dtype=float), c)
+    return (c_end - c[starts.astype(int)]) / window
+
+
+def fit_cycles(
+    force_kg: np.ndarray, rate_hz: float, params: CycleParams = CycleParams()
+) -> CycleFit | None:
+    """Estimate the gait period and the whole-cycle mean of an interval.
+
+    Parameters
+    ----------
+    force_kg : numpy.ndarray, shape (n,)
+        Uniformly sampled force in kg (finite).
+    rate_hz : float
+        Sample rate in Hz.
+    params : CycleParams, optional
+        Settings.
+
+    Returns
+    -------
+    CycleFit or None
+        None when the interval cannot hold ``1 + min_overlap`` periods of the shortest period,
+        or no lag is periodic enough.
+
+    """
+    x = np.asarray(force_kg, dtype=float)
+    n = x.size
+    lag_min = max(2, int(np.floor(params.period_min_s * rate_hz)))
+    lag_max = min(
+        int(np.ceil(params.period_max_s * rate_hz)), int(np.floor(n / (1.0 + params.min_overlap)))
+    )
+    if lag_max < lag_min + 2:
+        return None
+    lags = np.arange(lag_min - 1, lag_max + 2)
+    lags = lags[(lags >= 1) & (lags < n - 1)]
+    d = np.array([np.mean((x[lag:] - x[:-lag]) ** 2) for lag in lags])
+    inner = (lags >= lag_min) & (lags <= lag_max)
+    ref = float(np.mean(d[inner]))
+    if ref <= 0.0:
+        return None  # a perfectly flat signal: nothing periodic to find
+    cand = np.flatnonzero(inner)
+    i = int(cand[np.argmin(d[cand])])
+    dip = float(d[i] / ref)
+    if dip > params.max_dip_ratio:
+        return None
+    lag = float(lags[i])
+    if 0 < i < lags.size - 1:
+        # Parabola through the minimum and its neighbours: the period to a fraction of a sample.
+        y0, y1, y2 = d[i - 1], d[i], d[i + 1]
+        den = y0 - 2.0 * y1 + y2
+        if den > 0.0:
+            lag += float(np.clip(0.5 * (y0 - y2) / den, -0.5, 0.5))
+    k = max(1, int(np.floor(n / (lag * (1.0 + params.min_overlap)))))
+    means = _sliding_means(x, k * lag)
+    return CycleFit(
+        period_s=lag / rate_hz,
+        n_periods=k,
+        weight_kg=float(np.mean(means)),
+        spread_kg=float(np.std(means)),
+        dip_ratio=dip,
+    )
+
+
+def estimate_cycles(
+    samples_kg: np.ndarray, rate_hz: float, params: CycleParams = CycleParams()
+) -> WeightEstimate:
+    """Estimate the weight as the mean over whole gait periods.
+
+    Parameters
+    ----------
+    samples_kg : numpy.ndarray, shape (n,)
+        Raw force of the interval in kg; a few NaNs are interpolated over.
+    rate_hz : float
+        Sample rate in Hz.
+    params : CycleParams, optional
+        Settings.
+
+    Returns
+    -------
+    WeightEstimate
+        Method ``"cycles"``. The uncertainty combines the spread of the sliding whole-cycle means
+        (non-periodic residue such as sway or a changing pace) and the noise left in one
+        whole-cycle mean. Falls back to the gait-harmonic estimate (same method name, reason
+        saying so) when no period can be established.
+
+    """
+    p = prepare(samples_kg, rate_hz, "cycles")
+    if isinstance(p, WeightEstimate):
+        return p
+    x = _interp_nans(np.asarray(samples_kg, dtype=float).ravel())
+    fit = fit_cycles(x, p.rate_hz, params)
+    if fit is None:
+        h = estimate_harmonic(samples_kg, rate_hz)
+        reason = "no clear gait period; harmonic fit" + (f" ({h.reason})" if h.reason else "")
+        return WeightEstimate(h.weight_kg, h.uncertainty_kg, h.status, "cycles", reason)
+    # White noise left in a mean over the window: estimated from first differences, which the
+    # slow gait hardly affects (var(diff) = 2 sigma^2 for white noise).
+    sigma_noise = float(np.std(np.diff(x)) / np.sqrt(2.0))
+    window = fit.n_periods * fit.period_s * p.rate_hz
+    sigma = float(np.hypot(fit.spread_kg, sigma_noise / np.sqrt(window)))
+    status, reason = STATUS_OK, ""
+    if sigma > 0.01 * abs(fit.weight_kg):
+        status, reason = STATUS_LOW_CONFIDENCE, f"uncertainty {sigma:.1f} kg > 1%"
+    return WeightEstimate(fit.weight_kg, sigma, status, "cycles", reason)
