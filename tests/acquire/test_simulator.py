@@ -252,6 +252,53 @@ def test_backoff_steps_on_leaves_then_crosses():
     assert 0 < read_on_first_approach < 8
 
 
+def _brute_full_and_touching(g, warp, dt=1e-4):
+    """Slow oracle: hoof by hoof on a fine grid, which stances stand on or off the platform."""
+    from services.acquire.simulator import _IS_FRONT, _PHASES
+
+    t = np.arange(warp.t[0], warp.t[-1], dt)
+    tau = warp(t)
+    on_any = np.zeros(t.size, dtype=bool)
+    off_any = np.zeros(t.size, dtype=bool)
+    for j in range(4):
+        ph = _PHASES[j] + g.phi0
+        k = np.floor(tau / g.period - ph)
+        stance = tau - g.period * (k + ph) < g.beta * g.period
+        hoof_x = g.v * g.period * (k + ph + g.beta / 2) - (0.0 if _IS_FRONT[j] else g.spacing)
+        on = (hoof_x >= 0) & (hoof_x <= 2.3)
+        on_any |= stance & on
+        off_any |= stance & ~on
+    return t, on_any & ~off_any, on_any
+
+
+def _runs(t, mask):
+    d = np.diff(mask.astype(np.int8), prepend=0, append=0)
+    return list(zip(t[np.flatnonzero(d == 1)], t[np.flatnonzero(d == -1) - 1], strict=True))
+
+
+@pytest.mark.parametrize("speed", [0.2, 0.5, 1.0])
+@pytest.mark.parametrize("kind", ["single", "stop", "backoff"])
+def test_exact_intervals_match_a_hoof_by_hoof_oracle(speed, kind):
+    from services.acquire import simulator as sim
+
+    p = SimParams()
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        g = sim._sample_gait(650.0, speed, p, rng)
+        if kind == "stop":
+            warp = sim._stop_warp(g, 3.0, rng)
+        elif kind == "backoff":
+            warp = sim._backoff_warp(g, p, rng)
+        else:
+            warp = sim._plain_warp(g)
+        t, full, touching = _brute_full_and_touching(g, warp)
+        exact_full = warp.preimage(*g.full)
+        exact_touch = warp.preimage(*g.touching)
+        for exact, brute in ((exact_full, _runs(t, full)), (exact_touch, _runs(t, touching))):
+            assert len(exact) == len(brute)
+            np.testing.assert_allclose(np.ravel(exact), np.ravel(brute), atol=2e-4)
+
+
 # ------------------------------------------------------------------ traffic and truth
 
 
