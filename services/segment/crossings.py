@@ -747,6 +747,8 @@ class Segmenter:
             if a <= pk < b:
                 self._transients.append(self._time(pk))
         chosen, reason = self._choose(mine, ref, crowded)
+        # "long" is about how long she stood alone, before a crowd trims what is kept
+        plateau_s = (chosen.core_end - chosen.core_start) / self.params.rate_hz if chosen else 0.0
         leader = ep.sec_cut == ep.start and ep.left == "empty"
         if chosen is not None and crowded and b_cut == b and rejected_rise:
             # the next cow's step-on was not seen (it coincided with this cow's front legs
@@ -787,7 +789,7 @@ class Segmenter:
             status = "unweighable"
         else:
             s, e = chosen.core_start, chosen.core_end
-            status = "long" if (e - s) / self.params.rate_hz > self.params.long_crossing_s else "ok"
+            status = "long" if plateau_s > self.params.long_crossing_s else "ok"
         samples = np.array(self._raw[s - self._base : e - self._base], dtype=np.float64)
         samples -= ep.zero_kg
         if ep.sec_tag is None:

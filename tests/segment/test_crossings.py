@@ -173,6 +173,17 @@ def test_cow_standing_still_is_long_and_keeps_the_plateau():
     assert (c.end - c.start) / sc.rate > 8.0
 
 
+def test_cow_standing_still_in_a_crowd_is_long_and_inside():
+    sc = Scene(40, seed=18)
+    sc.walk("A", 600.0, 2.0, 0.45)
+    t_b = 2.0 + (PLATFORM_M + 0.3) / 0.45  # B follows onto A's hind legs, then stands 9 s
+    sc.add("B", 650.0, [(t_b, 0.0), (t_b + 4.0, 1.8), (t_b + 13.0, 1.8), (t_b + 17.0, 3.8),
+                        (t_b + 19.0, 4.5)])
+    out, _ = run(sc)
+    assert [(c.tag, c.status) for c in out] == [("A", "ok"), ("B", "long")]
+    assert all(c.crowded and inside(c, sc.alone(i)) for i, c in enumerate(out))
+
+
 def test_cow_backing_off_then_crossing():
     sc = Scene(30, seed=7)
     # front legs on to 0.6 m, backs off, waits, then walks over (tag read both times)
