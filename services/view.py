@@ -174,6 +174,130 @@ def has_display(environ: Mapping[str, str]) -> bool:
     return bool(environ.get("DISPLAY") or environ.get("WAYLAND_DISPLAY"))
 
 
+def screenshot_web(url: str, png: str | Path, wait_s: float = 25.0,
+                   size: tuple[int, int] = (1600, 1000), chromium: str | None = None,
+                   timeout_s: float = 60.0) -> dict[str, object]:
+    """Open a page in headless Chromium, wait, save a PNG screenshot; return what the page shows.
+
+    Drives Debian's ``chromium`` over the DevTools protocol on a pipe (``--remote-debugging-pipe``,
+    NUL-separated JSON on fds 3 and 4), so nothing but the standard library is needed. The
+    browser resolves no host name but 127.0.0.1 and runs with a throw-away profile: it cannot
+    reach the network. The web viewer renders with the software rasteriser and needs about
+    20 s before its plots show data (``STACK-NOTES.md``).
+
+    Parameters
+    ----------
+    url : str
+        Page to open (the address ``--web`` prints).
+    png : str or Path
+        Screenshot file to write.
+    wait_s : float
+        Time given to the page before the screenshot, s.
+    size : (int, int)
+        Window size, px.
+    chromium : str, optional
+        Browser executable (default: ``chromium`` on the PATH).
+    timeout_s : float
+        Longest wait for one DevTools reply, s.
+
+    Returns
+    -------
+    dict
+        ``title`` (str) and ``canvases`` (int) of the page, ``bytes`` (int) of the PNG.
+
+    Raises
+    ------
+    ValueError
+        No browser, or it did not answer.
+    """
+    import base64
+    import json
+    import select
+    import shutil
+    import tempfile
+
+    exe = chromium or shutil.which("chromium") or shutil.which("chromium-browser")
+    if not exe:
+        raise ValueError("no chromium on the PATH (Debian: apt-get install -y chromium)")
+    to_browser_r, to_browser_w = os.pipe()
+    from_browser_r, from_browser_w = os.pipe()
+    with tempfile.TemporaryDirectory(prefix="walkweigh-chromium-") as profile:
+        flags = [
+            "--headless=new", "--no-sandbox", "--remote-debugging-pipe", f"--user-data-dir={profile}",
+            f"--window-size={size[0]},{size[1]}", "--use-angle=swiftshader",
+            "--enable-unsafe-swiftshader", "--no-first-run", "--no-default-browser-check",
+            "--disable-background-networking", "--disable-component-update", "--disable-sync",
+            "--disable-dev-shm-usage", "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
+        ]
+        # A Python trampoline puts the two pipe ends on the fds the DevTools pipe protocol
+        # expects (3: commands in, 4: replies out), then becomes the browser.
+        trampoline = ("import os, sys; os.dup2(int(sys.argv[1]), 3); os.dup2(int(sys.argv[2]), 4); "
+                      "os.execvp(sys.argv[3], sys.argv[3:])")
+        proc = subprocess.Popen(
+            [sys.executable, "-c", trampoline, str(to_browser_r), str(from_browser_w), exe, *flags,
+             url], pass_fds=(to_browser_r, from_browser_w), stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        os.close(to_browser_r)
+        os.close(from_browser_w)
+        buf = b""
+        ids = iter(range(1, 1_000_000))
+
+        def call(method: str, session: str | None = None, **params: object) -> dict:
+            nonlocal buf
+            n = next(ids)
+            req: dict[str, object] = {"id": n, "method": method, "params": params}
+            if session:
+                req["sessionId"] = session
+            os.write(to_browser_w, json.dumps(req).encode() + b"\0")
+            deadline = time.monotonic() + timeout_s
+            while True:
+                while b"\0" in buf:
+                    raw, buf = buf.split(b"\0", 1)
+                    reply = json.loads(raw)
+                    if reply.get("id") == n:
+                        if "error" in reply:
+                            raise ValueError(f"chromium: {method}: {reply['error']}")
+                        return reply.get("result", {})
+                left = deadline - time.monotonic()
+                if left <= 0 or not select.select([from_browser_r], [], [], left)[0]:
+                    raise ValueError(f"chromium did not answer {method} within {timeout_s:.0f} s")
+                chunk = os.read(from_browser_r, 1 << 20)
+                if not chunk:
+                    raise ValueError("chromium exited")
+                buf += chunk
+
+        try:
+            target = ""
+            deadline = time.monotonic() + timeout_s
+            while not target and time.monotonic() < deadline:
+                pages = [t for t in call("Target.getTargets")["targetInfos"] if t["type"] == "page"]
+                target = pages[0]["targetId"] if pages else ""
+                if not target:
+                    time.sleep(0.2)
+            if not target:
+                raise ValueError("chromium opened no page")
+            session = call("Target.attachToTarget", targetId=target, flatten=True)["sessionId"]
+            time.sleep(wait_s)
+            info = call("Runtime.evaluate", session, returnByValue=True,
+                        expression="[document.title, document.querySelectorAll('canvas').length]")
+            title, canvases = info["result"]["value"]
+            data = base64.b64decode(call("Page.captureScreenshot", session, format="png")["data"])
+            Path(png).write_bytes(data)
+            try:
+                call("Browser.close")
+            except ValueError:
+                pass
+        finally:
+            os.close(to_browser_w)
+            os.close(from_browser_r)
+            try:
+                proc.wait(10.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+    return {"title": title, "canvases": int(canvases), "bytes": len(data)}
+
+
 # --------------------------------------------------------------------------- recordings
 
 @dataclass
@@ -303,15 +427,28 @@ def derive(contents: FileContents, settings: Settings, herd: Mapping[str, float]
     return len(crossings)
 
 
-def focus_window(contents: FileContents, margin_s: float = 4.0) -> tuple[int, int] | None:
-    """The first crowded crossing's section (with a margin), else the first crossing's; ns."""
-    crossings = [c for _, v in contents.of("crossings") for c in v if isinstance(c, m.Crossing)]
+def focus_window(contents: FileContents, margin_s: float = 2.0) -> tuple[int, int] | None:
+    """Where a newcomer should look first: a crowded crossing that was weighed, ns.
+
+    The first crowded crossing with status ok (else the first crowded one, else the first
+    crossing): from the start of the previous cow's section when she shared the platform
+    with her, to the end of her section or, when the next cow shared it, to the end of the
+    next cow's chosen interval — the whole story of the pair — with a margin.
+    """
+    crossings = sorted((c for _, v in contents.of("crossings") for c in v
+                        if isinstance(c, m.Crossing)), key=lambda c: c.t_on_ns)
     if not crossings:
         return None
-    crowded = [c for c in crossings if c.crowded]
-    c = min(crowded or crossings, key=lambda c: c.t_on_ns)
+    k = next((i for i, c in enumerate(crossings) if c.crowded and c.status == "ok"),
+             next((i for i, c in enumerate(crossings) if c.crowded), 0))
+    start = crossings[k].t_on_ns
+    if k > 0 and crossings[k - 1].crowded:
+        start = min(start, crossings[k - 1].t_on_ns)
+    end = crossings[k].t_off_ns
+    if k + 1 < len(crossings) and crossings[k + 1].crowded:
+        end = max(end, crossings[k + 1].t_end_ns)
     margin = int(margin_s * 1e9)
-    return c.t_on_ns - margin, c.t_off_ns + margin
+    return start - margin, end + margin
 
 
 def scales_of(keys: Iterable[str]) -> list[ScalePaths]:

@@ -203,7 +203,7 @@ def send_styles(rec: rr.RecordingStream, p: ScalePaths) -> None:
                                           marker_sizes=7.0), static=True)
     for status, color in STATUS_COLORS.items():
         rec.log(p.chosen_kg(status), rr.SeriesLines(colors=color, names=f"chosen ({status})",
-                                                    widths=2.5), static=True)
+                                                    widths=4.0), static=True)
 
 
 def send_samples(rec: rr.RecordingStream, p: ScalePaths, t_ns: np.ndarray,
@@ -430,7 +430,10 @@ def blueprint(scales: Sequence[ScalePaths], focus_ns: tuple[int, int] | None = N
                                   rr.TimeRangeBoundary.cursor_relative(seconds=2.0))
     else:
         view_range = None
-    axis = rrb.TimeAxis(link="LinkToGlobal", view_range=view_range)
+    # A linked axis would use the viewer's global range and ignore ``view_range``: each plot
+    # gets the same range instead, so they open on the same window.
+    axis = rrb.TimeAxis(link="Independent" if view_range is not None else "LinkToGlobal",
+                        view_range=view_range)
 
     def one(p: ScalePaths) -> rrb.Container:
         r = "$origin"
@@ -451,8 +454,8 @@ def blueprint(scales: Sequence[ScalePaths], focus_ns: tuple[int, int] | None = N
                               contents=[f"{r}/raw/tags", f"{r}/crossings", f"{r}/weights",
                                         f"{r}/health/**"])
         return rrb.Vertical(force, detector, lanes, rrb.Horizontal(weights, log),
-                            row_shares=[4, 2, 1.5, 3], name=p.scale)
+                            row_shares=[4, 1.4, 2.4, 2.4], name=p.scale)
 
     body = one(scales[0]) if len(scales) == 1 else rrb.Tabs(*[one(p) for p in scales])
-    return rrb.Blueprint(body, rrb.TimePanel(timeline=TIMELINE),
+    return rrb.Blueprint(body, rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
                          collapse_panels=True)
