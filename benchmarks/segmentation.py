@@ -127,12 +127,15 @@ def main() -> None:
     ap.add_argument("--no-ref", type=float, default=0.1, help="share of cows without reference")
     ap.add_argument("--detector-window-s", type=float, default=None)
     ap.add_argument("--filter-window-s", type=float, default=None)
+    ap.add_argument("--search", choices=("dft", "meanshift"), default="dft",
+                    help="transient search: thesis sliding DFT or mean-shift change points")
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                     help="any other SegmenterParams field (float), e.g. merge_rel=0.05")
     ap.add_argument("--sim", action="append", default=[], metavar="NAME=VALUE",
                     help="SimParams field (float) to perturb the physics, e.g. noise_kg=3")
     args = ap.parse_args()
-    seg_kw = {k: float(v) for k, v in (a.split("=", 1) for a in args.param)}
+    seg_kw: dict = {k: float(v) for k, v in (a.split("=", 1) for a in args.param)}
+    seg_kw["search"] = args.search
     if args.detector_window_s is not None:
         seg_kw["detector_window_s"] = args.detector_window_s
     if args.filter_window_s is not None:
@@ -159,7 +162,8 @@ def main() -> None:
         return " ".join(f"p{int(x)}={np.percentile(v, x):.1f}{unit}" for x in qs) if v.size else "n/a"
 
     print(f"seeds {args.seeds} ({len(seeds)} sessions x {args.cows} cows), rate {args.rate:g} Hz, "
-          f"filter {p.filter_window_s} s, detector {p.detector_s} s, min_alone {p.min_alone_s} s")
+          f"filter {p.filter_window_s} s, {p.search} detector {p.detector_s} s, "
+          f"min_alone {p.min_alone_s} s")
     print(f"inside own alone interval : {share('inside_own', 'tagged_weighed')}")
     print(f"inside any alone interval : {share('inside_any', 'weighed_crossings')}")
     print(f"tag correct (weighed)     : {share('tag_correct', 'tagged_weighed')}")

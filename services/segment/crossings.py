@@ -56,7 +56,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from services.segment.detector import SlidingDftMagnitude, find_transients
+from services.segment.detector import MeanShiftDetector, SlidingDftMagnitude, find_transients
 from services.segment.filters import ZeroFrequencyFilter, window_samples
 
 __all__ = ["Crossing", "Segmenter", "SegmenterParams", "Subsection", "WholeCowCost"]
@@ -118,6 +118,9 @@ class SegmenterParams:
         A timestamp step longer than this is a gap; ``None`` = 2.5 sample periods.
     trace_max_s : float
         The trace/transient queues keep at most this much history if nobody drains them, s.
+    search : str
+        Where the transients are: ``"dft"`` (thesis Fig. 5.4, ``|X(1)|`` of a sliding DFT)
+        or ``"meanshift"`` (two-window mean-shift change-point scan); the cost is the same.
     """
 
     rate_hz: float = 100.0
@@ -139,6 +142,7 @@ class SegmenterParams:
     zero_tau_s: float = 5.0
     max_gap_s: float | None = None
     trace_max_s: float = 600.0
+    search: str = "dft"
 
     def __post_init__(self) -> None:
         def positive(name: str) -> None:
@@ -156,6 +160,8 @@ class SegmenterParams:
             positive(name)
         for name in ("edge_guard_s", "tag_lateness_s", "tag_early_s"):
             non_negative(name)
+        if self.search not in ("dft", "meanshift"):
+            raise ValueError(f"search must be 'dft' or 'meanshift', got {self.search!r}")
         if self.detector_window_s is not None:
             positive("detector_window_s")
         if self.max_gap_s is not None:
@@ -375,7 +381,8 @@ class Segmenter:
         self._lf = window_samples(p.rate_hz, p.filter_window_s)
         self._ld = window_samples(p.rate_hz, p.detector_s)
         self._filt = ZeroFrequencyFilter(self._lf)
-        self._det = SlidingDftMagnitude(self._ld)
+        self._det: SlidingDftMagnitude | MeanShiftDetector = (
+            SlidingDftMagnitude(self._ld) if p.search == "dft" else MeanShiftDetector(self._ld))
         self._df, self._dd = self._filt.delay, self._det.delay
         self._hold = max(1, int(round(p.empty_hold_s * p.rate_hz)))
         self._guard = int(round(p.edge_guard_s * p.rate_hz))
@@ -842,7 +849,8 @@ class Segmenter:
         finite = f[np.isfinite(f)]
         level = float(np.percentile(finite, 90)) if finite.size else 0.0
         level = max(level, p.empty_threshold_kg)
-        prom = p.transient_prominence_rel * level / math.pi
+        # a step of transient_prominence_rel x level, through the detector's step gain
+        prom = p.transient_prominence_rel * level * self._det.step_gain
         peaks = [int(k) + lo for k in find_transients(d, prom, min_distance=max(1, self._ld // 4))]
         raw_peaks = peaks
         peaks = [k for k in peaks if all(abs(k - c) > self._guard for c in forced)]

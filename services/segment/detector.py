@@ -80,6 +80,12 @@ class SlidingDftMagnitude:
         """Samples between the window end and its centre, ``(L - 1) // 2``."""
         return (self.window - 1) // 2
 
+    @property
+    def step_gain(self) -> float:
+        """Peak ``|X(k)| / L`` per kg of an ideal step at the window centre (about 1/pi)."""
+        n = self.window // 2
+        return float(abs(np.sum(self._twiddle[n:])) / self.window)
+
     def reset(self) -> None:
         """Forget all past samples; the next ``L - 1`` outputs are NaN (warm-up)."""
         self._buf: deque[float] = deque([0.0] * self.window, maxlen=self.window)
@@ -166,3 +172,72 @@ def find_transients(
         keep = np.argsort(-props["prominences"], kind="stable")[:max_count]
         peaks = np.sort(peaks[keep])
     return peaks.astype(np.int64)
+
+
+class MeanShiftDetector:
+    """Alternative search: two-sample mean shift over a sliding window (a change-point scan).
+
+    For the window of ``L = 2 h + 1`` samples ending at ``n``, the output is
+    ``|mean(newest h) - mean(oldest h)|`` (the centre sample is in neither half), the
+    classical two-window statistic of a change-point search.  A step of ``s`` kg at the
+    centre gives ``s`` (gain 1; the DFT detector's gain is about ``1 / pi``), and a gait
+    swing whose period divides ``h`` gives nothing.  Same interface, delay and warm-up as
+    :class:`SlidingDftMagnitude`, so the segmenter can use either search with the same
+    cost.
+
+    Parameters
+    ----------
+    window : int
+        Odd window length ``L >= 3`` in samples.
+
+    Raises
+    ------
+    ValueError
+        If ``window`` is not an odd integer >= 3.
+    """
+
+    def __init__(self, window: int) -> None:
+        if (isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 3
+                or window % 2 == 0):
+            raise ValueError(f"window must be an odd integer >= 3, got {window!r}")
+        self.window = int(window)
+        self._h = (self.window - 1) // 2
+        self.reset()
+
+    @property
+    def delay(self) -> int:
+        """Samples between the window end and its centre, ``(L - 1) // 2``."""
+        return self._h
+
+    @property
+    def step_gain(self) -> float:
+        """Peak output per kg of an ideal step at the window centre."""
+        return 1.0
+
+    def reset(self) -> None:
+        """Forget all past samples; the next ``L - 1`` outputs are NaN (warm-up)."""
+        self._buf: deque[float] = deque([0.0] * self.window, maxlen=self.window)
+        self._s_old = 0.0
+        self._s_new = 0.0
+        self._count = 0
+
+    def push(self, v: float) -> float:
+        """Feed one finite sample; give the mean shift for the window ending here."""
+        buf, h = self._buf, self._h
+        leaving = buf[0]
+        buf.append(v)
+        # after the append: oldest half = [0, h), centre = h, newest half = (h, L)
+        self._s_new += v - buf[h]
+        self._s_old += buf[h - 1] - leaving
+        self._count += 1
+        if self._count % self.window == 0:
+            items = list(buf)
+            self._s_old, self._s_new = math.fsum(items[:h]), math.fsum(items[h + 1 :])
+        if self._count < self.window:
+            return math.nan
+        return abs(self._s_new - self._s_old) / h
+
+    def update(self, x_chunk: np.ndarray) -> np.ndarray:
+        """Feed samples, get the detector values (NaN in warm-up), shape as input."""
+        x = np.asarray(x_chunk, dtype=np.float64).ravel()
+        return np.fromiter((self.push(v) for v in x.tolist()), dtype=np.float64, count=x.size)

@@ -94,13 +94,14 @@ def test_single_cow_interval_inside_alone_and_weight(rate):
     assert c.t_start_ns == T0 + round(c.start / rate * 1e9)
 
 
-def test_crowded_pair_each_cow_gets_her_own_plateau():
+@pytest.mark.parametrize("search", ["dft", "meanshift"])
+def test_crowded_pair_each_cow_gets_her_own_plateau(search):
     sc = Scene(20, seed=2)
     sc.walk("A", 600.0, 2.0, 0.45)
     # B steps on while A's hind legs are still on: "2" - "1" - "1+1" - "1" - "2"
     t_b = 2.0 + (PLATFORM_M + 0.3) / 0.45
     sc.walk("B", 640.0, t_b, 0.45)
-    out, _ = run(sc)
+    out, _ = run(sc, params=SegmenterParams(search=search))
     assert [c.tag for c in out] == ["A", "B"]
     for i, c in enumerate(out):
         assert c.status == "ok", c.reason
@@ -386,7 +387,7 @@ def test_whole_cow_cost_rules():
 @pytest.mark.parametrize("kw", [
     {"rate_hz": 0.0}, {"min_alone_s": -1.0}, {"detector_window_s": 2.0},
     {"filter_window_s": 0.6}, {"weight_tol_rel": 1.5}, {"section_timeout_s": 4.0},
-    {"edge_guard_s": 0.6}, {"rate_hz": 2.0},
+    {"edge_guard_s": 0.6}, {"rate_hz": 2.0}, {"search": "pelt"},
 ])
 def test_invalid_params_raise(kw):
     with pytest.raises(ValueError):

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.segment.detector import SlidingDftMagnitude, find_transients
+from services.segment.detector import MeanShiftDetector, SlidingDftMagnitude, find_transients
 from services.segment.filters import ZeroFrequencyFilter, window_samples
 
 
@@ -141,3 +141,29 @@ def test_window_samples_is_odd_and_rate_relative():
     assert window_samples(50.0, 0.5) == 25
     assert window_samples(200.0, 0.5) == 101
     assert window_samples(100.0, 0.001) == 1
+
+
+def test_mean_shift_equals_direct_definition_and_is_chunk_exact():
+    x = _signal(6, n=4000)
+    L, h = 51, 25
+    d = MeanShiftDetector(L).update(x)
+    ref = np.full(x.size, np.nan)
+    for n in range(L - 1, x.size):
+        w = x[n - L + 1 : n + 1]
+        ref[n] = abs(w[h + 1 :].mean() - w[:h].mean())
+    assert np.array_equal(np.isnan(d), np.isnan(ref))
+    ok = ~np.isnan(ref)
+    np.testing.assert_allclose(d[ok], ref[ok], rtol=0, atol=1e-9)
+    m = MeanShiftDetector(L)
+    parts = [m.update(c) for c in np.split(x, [7, 300, 301, 2999])]
+    assert np.array_equal(np.concatenate(parts), d, equal_nan=True)
+
+
+def test_step_gains():
+    L, s = 51, 300.0
+    x = np.where(np.arange(600) >= 300, s, 0.0)
+    for det in (SlidingDftMagnitude(L), MeanShiftDetector(L)):
+        y = det.update(x)
+        assert np.nanmax(y) == pytest.approx(s * det.step_gain, rel=0.02)
+    with pytest.raises(ValueError):
+        MeanShiftDetector(4)
