@@ -24,7 +24,7 @@ import sys
 import threading
 import time
 import urllib.parse
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -176,7 +176,8 @@ def has_display(environ: Mapping[str, str]) -> bool:
 
 def screenshot_web(url: str, png: str | Path, wait_s: float = 25.0,
                    size: tuple[int, int] = (1600, 1000), chromium: str | None = None,
-                   timeout_s: float = 60.0) -> dict[str, object]:
+                   timeout_s: float = 60.0, ready: Callable[[bytes], bool] | None = None,
+                   poll_s: float = 2.0) -> dict[str, object]:
     """Open a page in headless Chromium, wait, save a PNG screenshot; return what the page shows.
 
     Drives Debian's ``chromium`` over the DevTools protocol on a pipe (``--remote-debugging-pipe``,
@@ -199,11 +200,17 @@ def screenshot_web(url: str, png: str | Path, wait_s: float = 25.0,
         Browser executable (default: ``chromium`` on the PATH).
     timeout_s : float
         Longest wait for one DevTools reply, s.
+    ready : callable, optional
+        ``png bytes -> bool``: take a screenshot every ``poll_s`` and stop at the first that
+        satisfies it (``wait_s`` is then the longest wait); the last one is kept either way.
+    poll_s : float
+        Interval between two screenshots when ``ready`` is given, s.
 
     Returns
     -------
     dict
-        ``title`` (str) and ``canvases`` (int) of the page, ``bytes`` (int) of the PNG.
+        ``title`` (str) and ``canvases`` (int) of the page, ``bytes`` (int) of the PNG,
+        ``ready`` (bool: ``ready`` was satisfied, or None without it), ``waited_s`` (float).
 
     Raises
     ------
@@ -277,12 +284,25 @@ def screenshot_web(url: str, png: str | Path, wait_s: float = 25.0,
             if not target:
                 raise ValueError("chromium opened no page")
             session = call("Target.attachToTarget", targetId=target, flatten=True)["sessionId"]
-            time.sleep(wait_s)
+            # The window's own frame takes part of --window-size: fix the viewport instead.
+            call("Emulation.setDeviceMetricsOverride", session, width=size[0], height=size[1],
+                 deviceScaleFactor=1, mobile=False)
+            start = time.monotonic()
+            satisfied: bool | None = None
+            while True:
+                time.sleep(wait_s if ready is None else poll_s)
+                data = base64.b64decode(
+                    call("Page.captureScreenshot", session, format="png")["data"])
+                waited = time.monotonic() - start
+                if ready is None:
+                    break
+                satisfied = ready(data)
+                if satisfied or waited >= wait_s:
+                    break
+            Path(png).write_bytes(data)
             info = call("Runtime.evaluate", session, returnByValue=True,
                         expression="[document.title, document.querySelectorAll('canvas').length]")
             title, canvases = info["result"]["value"]
-            data = base64.b64decode(call("Page.captureScreenshot", session, format="png")["data"])
-            Path(png).write_bytes(data)
             try:
                 call("Browser.close")
             except ValueError:
@@ -295,7 +315,8 @@ def screenshot_web(url: str, png: str | Path, wait_s: float = 25.0,
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
-    return {"title": title, "canvases": int(canvases), "bytes": len(data)}
+    return {"title": title, "canvases": int(canvases), "bytes": len(data), "ready": satisfied,
+            "waited_s": round(waited, 1)}
 
 
 # --------------------------------------------------------------------------- recordings

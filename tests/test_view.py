@@ -9,6 +9,8 @@ data directories in the test's temporary folder, so nothing is sent or written e
 
 from __future__ import annotations
 
+import io
+import shutil
 import threading
 import time
 from pathlib import Path
@@ -17,17 +19,18 @@ import numpy as np
 import pyarrow as pa
 import pytest
 import rerun as rr
+from PIL import Image  # a dependency of rerun-sdk
 
 from services.acquire.sources import Samples, session_events, sim_sessions
 from services.cli import main as cli_main
 from services.pipeline import process_file
-from services.view import Viz, read_file, view_live
+from services.view import Viz, read_file, screenshot_web, start_rerun, view_live
 from shared import bus
 from shared import messages as m
 from shared.config import BusSettings, Settings, load_settings
 from shared.keys import KEYS
 from shared.recording import McapWriter
-from shared.viz import STATUS_COLORS, ScalePaths
+from shared.viz import STATUS_COLORS, ScalePaths, blueprint
 
 T0 = 1_700_000_000_000_000_000
 FARM, SCALE = "demo", "scale1"
@@ -260,3 +263,48 @@ def test_live_view_saves_what_crosses_a_real_zenoh_hub(tmp_path: Path, hub_endpo
     assert viz.logged == len(messages)
     _check_hand_rrd(rrd)
 
+
+
+def _listening_hosts(port: int) -> set[str]:
+    """Local addresses listening on a TCP port (Linux ``/proc/net/tcp``, IPv4 and IPv6)."""
+    out = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        with open(table) as f:
+            for line in f.readlines()[1:]:
+                local, state = line.split()[1], line.split()[3]
+                host, hexport = local.rsplit(":", 1)
+                if state == "0A" and int(hexport, 16) == port:
+                    out.add(host)
+    return out
+
+
+def _shows_filtered_force(png: bytes) -> bool:
+    """The screenshot has the filtered-force line drawn (its colour, on enough pixels)."""
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=int)
+    target = np.array([0x15, 0x65, 0xC0])
+    return int((np.abs(rgb - target).max(axis=2) <= 16).sum()) > 300
+
+
+def test_web_viewer_serves_on_loopback_and_headless_chromium_renders_the_data(
+        tmp_path: Path) -> None:
+    assert shutil.which("chromium"), "Debian's chromium is part of the test environment"
+    server = start_rerun(web=True)
+    try:
+        grpc_port = int(server.grpc_url.rsplit(":", 1)[1].split("/")[0])
+        web_port = int(server.web_url.split(":")[2].split("/")[0])
+        for port in (grpc_port, web_port):
+            assert _listening_hosts(port) == {"0100007F"}, "must listen on 127.0.0.1 only"
+        rec = rr.RecordingStream("walkweigh-web-test")
+        rec.connect_grpc(server.grpc_url, default_blueprint=blueprint([P]))
+        viz = Viz(rec)
+        for key, msg in _hand_messages():
+            viz.log(key, msg)
+        rec.flush()
+        png = tmp_path / "web.png"
+        page = screenshot_web(server.web_url, png, wait_s=45.0, ready=_shows_filtered_force)
+        rec.disconnect()
+    finally:
+        server.stop()
+    assert page["title"] == "Rerun Viewer" and page["canvases"] >= 1
+    assert page["ready"], f"no filtered force drawn after {page['waited_s']} s (see {png})"
+    assert Image.open(png).size == (1600, 1000)
