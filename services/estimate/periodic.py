@@ -196,7 +196,8 @@ def estimate_cycles(
         Method ``"cycles"``. The uncertainty combines the spread of the sliding whole-cycle means
         (non-periodic residue such as sway or a changing pace) and the noise left in one
         whole-cycle mean. Falls back to the gait-harmonic estimate (same method name, reason
-        saying so) when no period can be established.
+        saying so) when no period can be established; that is ``"low_confidence"`` when the force
+        oscillates by more than 1 % of the weight (a gait without a whole period in the interval).
 
     """
     p = prepare(samples_kg, rate_hz, "cycles")
@@ -207,7 +208,14 @@ def estimate_cycles(
     if fit is None:
         h = estimate_harmonic(samples_kg, rate_hz)
         reason = "no clear gait period; harmonic fit" + (f" ({h.reason})" if h.reason else "")
-        return WeightEstimate(h.weight_kg, h.uncertainty_kg, h.status, "cycles", reason)
+        status = h.status
+        # A force that swings by more than 1 % of the weight (gait oscillations are 2-10 %, a
+        # standing cow's sway well under 1 %) without a whole period in the interval: the
+        # interval is shorter than a step and no estimator can average the gait out.
+        if status == STATUS_OK and np.std(p.force_kg) > 0.01 * abs(h.weight_kg):
+            status = STATUS_LOW_CONFIDENCE
+            reason += "; oscillating force without a whole gait period"
+        return WeightEstimate(h.weight_kg, h.uncertainty_kg, status, "cycles", reason)
     # White noise left in a mean over the window: estimated from first differences, which the
     # slow gait hardly affects (var(diff) = 2 sigma^2 for white noise).
     sigma_noise = float(np.std(np.diff(x)) / np.sqrt(2.0))

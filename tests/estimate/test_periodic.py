@@ -81,3 +81,11 @@ def test_params_validated():
         CycleParams(period_min_s=1.0, period_max_s=0.5)
     with pytest.raises(ValueError, match="max_dip_ratio"):
         CycleParams(max_dip_ratio=1.0)
+
+
+def test_sub_period_interval_is_low_confidence():
+    # 0.35 s of a 0.9 s step: an oscillation the interval cannot average out
+    x = _pulses(100.0, 0.35, period=0.9, noise=0.5, seed=3)
+    est = estimate(x, 100.0, "cycles")
+    assert est.status == "low_confidence"
+    assert "no clear gait period" in est.reason
