@@ -210,6 +210,9 @@ class Settings:
 
 
 SECTIONS = ("bus", "acquire", "segment", "estimate", "store")
+#: Tables of the file that other code owns: ``[calibration]`` is written by
+#: ``walkweigh calibrate`` and read by acquire (``services/acquire/calibration.py``).
+FOREIGN_TABLES = ("calibration",)
 
 
 def _coerce(value: Any, hint: Any, where: str) -> Any:
@@ -254,6 +257,8 @@ def _apply(settings: Settings, overrides: Mapping[str, Mapping[str, Any]], origi
     sections = _section_types()
     changes: dict[str, Any] = {}
     for section, values in overrides.items():
+        if section in FOREIGN_TABLES:
+            continue
         if section == "log_level":
             changes["log_level"] = _coerce(values, str, f"{origin}: log_level")
             continue

@@ -27,8 +27,9 @@ from shared.service import (
 log = logging.getLogger("walkweigh.acquire")
 
 
-def events_for(settings: Settings) -> Iterable[sources.Event_]:
-    """The configured source's events (unpaced)."""
+def events_for(settings: Settings, stop: threading.Event | None = None, health: Health | None = None,
+               config_path: str | None = None) -> Iterable[sources.Event_]:
+    """The configured source's events (the simulator and replays unpaced; hardware live)."""
     a = settings.acquire
     if a.source == "sim":
         return sources.simulated(a.sim_seed, a.sim_cows, a.sim_groups, a.sim_rate_hz,
@@ -39,7 +40,14 @@ def events_for(settings: Settings) -> Iterable[sources.Event_]:
         return sources.recorded(a.replay_file)
     from services.acquire.hardware import hardware_events
 
-    return hardware_events(settings)
+    def on_port_health(port: str, h) -> None:
+        if health is None:
+            return
+        for name in ("bytes_in", "frames_ok", "frames_rejected", "discarded_bytes", "reconnects", "gaps"):
+            health.counters[f"{port}_{name}"] = getattr(h, name)
+        health.set("ok" if h.state == "ok" else "degraded", f"{port} {h.url}: {h.state} ({h.detail})")
+
+    return hardware_events(settings, stop or threading.Event(), on_port_health, config_path)
 
 
 class AcquirePublisher:
@@ -98,12 +106,13 @@ class AcquirePublisher:
 
 
 def main(session, settings: Settings, stop: threading.Event,
-         events: Iterable[sources.Event_] | None = None) -> int:
+         events: Iterable[sources.Event_] | None = None, config_path: str | None = None) -> int:
     """Publish the configured source until it ends or ``stop`` is set; return an exit code."""
     health = Health(session, settings, "acquire")
     pub = AcquirePublisher(session, settings, health)
-    src = events if events is not None else events_for(settings)
-    speed = settings.acquire.speed
+    src = events if events is not None else events_for(settings, stop, health, config_path)
+    # Hardware delivers in real time already: no pacing.
+    speed = math.inf if settings.acquire.source == "serial" else settings.acquire.speed
     if not pub.wait_subscribers(5.0):
         log.warning("no subscriber to the samples yet: publishing anyway")
     health.set("ok", f"source {settings.acquire.source}, speed {speed:g}x")
@@ -157,4 +166,4 @@ def run(args: argparse.Namespace, environ: Mapping[str, str]) -> int:
     setup_logging(settings.log_level, "acquire", args.log_json)
     stop = stop_on_signals()
     with open_session(settings.bus) as session:
-        return main(session, settings, stop)
+        return main(session, settings, stop, config_path=args.config or environ.get("WALKWEIGH_CONFIG"))
