@@ -79,9 +79,10 @@ def main():
     mlp = load_mlp(files["mlp"])
 
     est = {m: core.ESTIMATORS[m] for m in args.methods.split(",") if m in core.ESTIMATORS}
-    est["fuzzy-trained"] = lambda x, r: estimate_fuzzy(x, r, db=db)
-    est["fuzzy-trained-k5"] = lambda x, r: estimate_fuzzy(x, r, db=db, k_nearest=5)
-    est["mlp-trained"] = lambda x, r: estimate_mlp(x, r, mlp)
+    # Freshly trained models (identical to the shipped ones when run with --write-models).
+    est["fuzzy-new-k1"] = lambda x, r: estimate_fuzzy(x, r, db=db)
+    est["fuzzy-new-k5"] = lambda x, r: estimate_fuzzy(x, r, db=db, k_nearest=5)
+    est["mlp-new"] = lambda x, r: estimate_mlp(x, r, mlp)
     groups = {
         "fast": te_v >= FAST_M_S,
         "slow": te_v < FAST_M_S,

@@ -30,7 +30,7 @@ from services.estimate.baselines import (
     estimate_peiper,
     estimate_ren,
 )
-from services.estimate.fuzzy import estimate_fuzzy
+from services.estimate.fuzzy import estimate_fuzzy, estimate_fuzzy_trained
 from services.estimate.harmonic import estimate_harmonic
 from services.estimate.mlp import estimate_mlp_default
 from services.estimate.pendulum import estimate_pendulum
@@ -57,6 +57,7 @@ ESTIMATORS: dict[str, Estimator] = {
     "ren": estimate_ren,
     "peiper": estimate_peiper,
     "fuzzy": estimate_fuzzy,
+    "fuzzy_trained": estimate_fuzzy_trained,
     "pendulum": estimate_pendulum,
     "mlp": estimate_mlp_default,
     "harmonic": estimate_harmonic,

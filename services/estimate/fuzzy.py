@@ -342,6 +342,7 @@ def estimate_fuzzy(
     rate_hz: float,
     db: FuzzyDatabase | None = None,
     k_nearest: int = 1,
+    name: str = "fuzzy",
 ) -> WeightEstimate:
     """Weigh one interval with the fuzzy database method (section 6.2.2).
 
@@ -355,6 +356,8 @@ def estimate_fuzzy(
         Model database; None for the shipped Table 6.1.
     k_nearest : int, optional
         Number of nearest database models averaged (1 = thesis).
+    name : str, optional
+        Method name reported in the estimate.
 
     Returns
     -------
@@ -363,7 +366,7 @@ def estimate_fuzzy(
         time (and it is under 5 s); beyond 5 s the plain mean, status ``"ok"``.
 
     """
-    p = prepare(samples_kg, rate_hz, "fuzzy")
+    p = prepare(samples_kg, rate_hz, name)
     if isinstance(p, WeightEstimate):
         return p
     db = _default_db() if db is None else db
@@ -371,7 +374,7 @@ def estimate_fuzzy(
     n_eff = effective_sample_count(p.force_kg)
     if tc > AVERAGE_BEYOND_S:
         sem = float(np.std(p.force_kg, ddof=1) / np.sqrt(n_eff))
-        return WeightEstimate(float(np.mean(p.force_kg)), sem, STATUS_OK, "fuzzy")
+        return WeightEstimate(float(np.mean(p.force_kg)), sem, STATUS_OK, name)
     x = p.t_s * db.x_rate_hz
     tc_x = tc * db.x_rate_hz
     params = fit_rls(x, p.force_kg, tc_x, db.width_factor)
@@ -388,7 +391,7 @@ def estimate_fuzzy(
         status, reason = STATUS_LOW_CONFIDENCE, f"interval {tc:.2f} s < 0.5 s"
     else:
         status, reason = STATUS_OK, ""
-    return WeightEstimate(match.weight_kg, sem, status, "fuzzy", reason)
+    return WeightEstimate(match.weight_kg, sem, status, name, reason)
 
 
 def build_fuzzy_database(
@@ -438,3 +441,43 @@ def build_fuzzy_database(
         raise ValueError("no usable crossing (all empty, unweighable or longer than 5 s)")
     models.sort(key=lambda m: m.crossing_time_s)
     return FuzzyDatabase(tuple(models), x_rate_hz, width_factor, source)
+
+
+#: Database used by ``ESTIMATORS["fuzzy_trained"]``, written by ``training.train_models``.
+TRAINED_DATABASE_PATH = Path(__file__).with_name("models") / "fuzzy_trained.json"
+#: Nearest models averaged by ``fuzzy_trained``: a trained database holds many crossings per
+#: crossing time, and averaging a few of them reduces the scatter of a single match.
+TRAINED_K_NEAREST = 5
+
+
+@functools.cache
+def _trained_db() -> FuzzyDatabase | None:
+    # Read once on first use; None when no trained database is shipped.
+    if not TRAINED_DATABASE_PATH.exists():
+        return None
+    return load_fuzzy_database(TRAINED_DATABASE_PATH)
+
+
+def estimate_fuzzy_trained(samples_kg: np.ndarray, rate_hz: float) -> WeightEstimate:
+    """Weigh one interval against the shipped trained database, 5 nearest models averaged.
+
+    Parameters
+    ----------
+    samples_kg : numpy.ndarray, shape (n,)
+        Raw force of the interval in kg.
+    rate_hz : float
+        Sample rate in Hz.
+
+    Returns
+    -------
+    WeightEstimate
+        As ``estimate_fuzzy`` with method ``"fuzzy_trained"``; unweighable when no trained
+        database is shipped.
+
+    """
+    db = _trained_db()
+    if db is None:
+        return WeightEstimate(
+            None, None, "unweighable", "fuzzy_trained", f"no database at {TRAINED_DATABASE_PATH}"
+        )
+    return estimate_fuzzy(samples_kg, rate_hz, db, TRAINED_K_NEAREST, "fuzzy_trained")
