@@ -9,6 +9,7 @@ from mcap.reader import make_reader
 
 from services.acquire.sources import sim_sessions
 from shared import messages as m
+from shared.config import Settings
 from shared.keys import KEYS
 
 SEED, COWS = 11, 8
@@ -25,7 +26,11 @@ def test_up_weighs_every_simulated_cow_and_records_everything(tmp_path, hub_endp
     printed = [json.loads(line) for line in cp.stdout.splitlines() if line.startswith("{")]
 
     (sess,) = list(sim_sessions(SEED, COWS, 1, 100.0, 0))
-    weighable = {c.tag: c.weight_kg for c in sess.cows if c.alone_full_s}
+    true_kg = {c.tag: c.weight_kg for c in sess.cows}
+    # Weighable: alone with four legs for at least the segmenter's minimum (thesis: 1 s).
+    min_alone_s = Settings().segment.min_alone_s
+    weighable = {c.tag: c.weight_kg for c in sess.cows
+                 if any(b - a >= min_alone_s for a, b in c.alone_full_s)}
     assert weighable, "the simulated group has no weighable cow"
 
     con = sqlite3.connect(data / "walkweigh.sqlite")
@@ -36,10 +41,12 @@ def test_up_weighs_every_simulated_cow_and_records_everything(tmp_path, hub_endp
     for tag, kg, status, _ in rows:
         if kg is not None:
             stored.setdefault(tag, []).append(kg)
-    for tag, true_kg in weighable.items():
-        assert tag in stored, f"cow {tag} ({true_kg:.0f} kg) got no weight: {rows}"
-        for kg in stored[tag]:
-            assert abs(kg / true_kg - 1) < 0.03, (tag, kg, true_kg)
+    for tag, kg in weighable.items():
+        assert tag in stored, f"cow {tag} ({kg:.0f} kg) got no weight: {rows}"
+    for tag, kgs in stored.items():
+        assert tag in true_kg, f"a weight for a tag that never crossed: {tag}"
+        for kg in kgs:
+            assert abs(kg / true_kg[tag] - 1) < 0.03, (tag, kg, true_kg[tag])
     assert len({r[3] for r in rows}) == len(rows), "a crossing was weighed twice"
 
     (rec,) = sorted((data / "recordings").glob("*.mcap"))
