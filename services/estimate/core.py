@@ -64,13 +64,26 @@ ESTIMATORS: dict[str, Estimator] = {
     "cycles": estimate_cycles,
 }
 
-#: Method used when none is asked for: "harmonic", chosen by measurement. On the true alone-full
-#: intervals of 1181 crossings of held-out simulator seeds 1000-1099 at 100 Hz (models trained on
-#: seeds 0-99; ``python benchmarks/estimators.py --test-seeds 1000:1100``) it scored, on walking
-#: cows, APE 0.106 % / MPE 1.89 % (fast cows 0.24 % / 1.34 %), against 0.26 % / 2.33 % for the
-#: plain mean, 0.18 % / 2.2 % for the best fuzzy database (trained, 5 nearest models),
-#: 0.34 % / 4.3 % for the MLP and 1.25 % / 4.4 % for the pendulum model. It needs no training.
-DEFAULT_METHOD: str = "harmonic"
+#: Method used when none is asked for: "cycles" (mean over whole gait periods), chosen by
+#: measurement. On the true alone-full intervals of 1181 crossings of held-out simulator seeds
+#: 1000-1099 at 100 Hz (trained models fitted on seeds 0-99;
+#: ``python benchmarks/estimators.py --test-seeds 1000:1100``), APE / MPE in %:
+#:
+#: ==============  ============  ============  ==================
+#: method          all           fast cows     status "ok" only
+#: ==============  ============  ============  ==================
+#: cycles          0.035 / 1.89  0.069 / 0.76  0.008 / 0.56
+#: harmonic        0.108 / 1.89  0.239 / 1.34  0.092 / 1.88
+#: fuzzy_trained   0.175 / 2.22  0.311 / 1.76  0.168 / 1.95
+#: mean            0.256 / 2.33  0.316 / 1.73  0.249 / 1.73
+#: mlp             0.336 / 4.16  0.432 / 3.24  0.336 / 4.16
+#: pendulum        1.225 / 4.42  2.352 / 4.42  1.220 / 4.42
+#: fuzzy (T. 6.1)  1.432 / 10.5  1.089 / 10.4  2.125 / 10.5
+#: ==============  ============  ============  ==================
+#:
+#: Its largest errors are intervals shorter than one step (0.3 s crowded windows), which it marks
+#: ``"low_confidence"``. It needs no training and works at 50-200 Hz.
+DEFAULT_METHOD: str = "cycles"
 
 
 def estimate(
