@@ -84,6 +84,9 @@ class CycleFit:
         signal without noise).
     dip_ratio : float
         ``d(period) / mean(d)``; small for a clearly periodic signal.
+    aperiodic_sd_kg : float
+        ``sqrt(d(period) / 2)``: the standard deviation of what does not repeat with the period
+        (sensor noise, irregular steps), kg.
 
     """
 
@@ -92,6 +95,7 @@ class CycleFit:
     weight_kg: float
     spread_kg: float
     dip_ratio: float
+    aperiodic_sd_kg: float
 
 
 def _interp_nans(x: np.ndarray) -> np.ndarray:
@@ -173,6 +177,7 @@ def fit_cycles(
         weight_kg=float(np.mean(means)),
         spread_kg=float(np.std(means)),
         dip_ratio=dip,
+        aperiodic_sd_kg=float(np.sqrt(d[i] / 2.0)),
     )
 
 
@@ -216,11 +221,11 @@ def estimate_cycles(
             status = STATUS_LOW_CONFIDENCE
             reason += "; oscillating force without a whole gait period"
         return WeightEstimate(h.weight_kg, h.uncertainty_kg, status, "cycles", reason)
-    # White noise left in a mean over the window: estimated from first differences, which the
-    # slow gait hardly affects (var(diff) = 2 sigma^2 for white noise).
-    sigma_noise = float(np.std(np.diff(x)) / np.sqrt(2.0))
+    # What does not repeat with the period is left in the whole-cycle mean; d(P) = 2 var of it
+    # (for white noise), so its standard error over the window is sqrt(d(P) / 2 / window).
+    # First differences would not do: at 50 Hz they are dominated by the gait itself.
     window = fit.n_periods * fit.period_s * p.rate_hz
-    sigma = float(np.hypot(fit.spread_kg, sigma_noise / np.sqrt(window)))
+    sigma = float(np.hypot(fit.spread_kg, fit.aperiodic_sd_kg / np.sqrt(window)))
     status, reason = STATUS_OK, ""
     if sigma > 0.01 * abs(fit.weight_kg):
         status, reason = STATUS_LOW_CONFIDENCE, f"uncertainty {sigma:.1f} kg > 1%"
