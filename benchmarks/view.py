@@ -20,7 +20,7 @@ from pathlib import Path
 import rerun as rr
 
 from services.acquire.sources import Samples, session_events, sim_sessions
-from services.view import derive, log_contents, read_file
+from services.view import convert_file
 from shared import messages as m
 from shared.config import load_settings
 from shared.recording import McapWriter
@@ -28,6 +28,17 @@ from shared.viz import ScalePaths, Viz, blueprint
 
 FARM, SCALE = "demo", "scale1"
 T0 = 1_700_000_000_000_000_000
+
+
+class _ToMcap:
+    """Takes what ``convert_file`` logs and writes it to an MCAP file."""
+
+    def __init__(self, writer: McapWriter) -> None:
+        self.writer = writer
+
+    def log_many(self, key: str, msgs: list[m.Message]) -> None:
+        for msg in msgs:
+            self.writer.write_message(key, msg)
 
 
 def make_recording(path: Path, seed: int, cows: int, groups: int) -> float:
@@ -52,26 +63,28 @@ def make_recording(path: Path, seed: int, cows: int, groups: int) -> float:
                     w.write_message(p.key("tags"), m.TagRead(seq=n_t, t_ns=ev.t_ns, scale=SCALE,
                                                              tag=ev.tag, raw=ev.raw))
                     n_t += 1
-    contents = read_file(raw)
-    derive(contents, load_settings(None, {}), {})
     with McapWriter(path) as w:
-        for key, msgs in contents.by_key.items():
-            for msg in msgs:
-                w.write_message(key, msg)
+        # convert_file hands every message, raw and derived, to ``log_many``: here it goes to
+        # the full recording instead of Rerun.
+        convert_file(raw, _ToMcap(w), load_settings(None, {}))  # type: ignore[arg-type]
     raw.unlink()
     return (t_last - t_first) / 1e9
 
 
 def convert(src: Path, dst: Path) -> tuple[float, float, dict[str, int]]:
-    """Time ``view REC.mcap --save`` the way the command does it: (read s, log s, counts)."""
+    """Time ``view REC.mcap --save`` the way the command does it.
+
+    Returns (read, decode and log s; final flush to disk s; messages per key name).
+    """
     t0 = time.perf_counter()
-    contents = read_file(src)
-    t1 = time.perf_counter()
     rec = rr.RecordingStream("walkweigh-benchmark")
-    rec.save(dst, default_blueprint=blueprint([ScalePaths(FARM, SCALE)]))
-    counts = log_contents(Viz(rec), contents)
+    rec.save(dst)
+    rep = convert_file(src, Viz(rec), load_settings(None, {}))
+    rec.send_blueprint(blueprint(rep.scales, rep.focus_ns))
+    t1 = time.perf_counter()
     rec.flush()
     rec.disconnect()
+    counts = rep.counts
     return t1 - t0, time.perf_counter() - t1, counts
 
 
@@ -92,13 +105,16 @@ def main() -> None:
     print(f"simulated {args.groups} groups x {args.cows} cows: {duration_s / 3600:.2f} h of "
           f"100 Hz samples, {src.stat().st_size / 1e6:.1f} MB MCAP "
           f"(made in {time.perf_counter() - t:.0f} s)")
-    read_s, log_s, counts = convert(src, dst)
-    total = read_s + log_s
+    cpu0 = time.process_time()
+    read_s, flush_s, counts = convert(src, dst)
+    cpu_s = time.process_time() - cpu0
+    total = read_s + flush_s
     per_day = total * 86400.0 / duration_s
     print(f"messages: {counts}")
-    print(f"read+decode {read_s:.2f} s, log to .rrd {log_s:.2f} s "
-          f"({dst.stat().st_size / 1e6:.1f} MB)")
-    print(f"{per_day:.1f} s per simulated day (24 h of one scale's samples at 100 Hz)")
+    print(f"read, decode, log {read_s:.2f} s + final flush {flush_s:.2f} s "
+          f"({dst.stat().st_size / 1e6:.1f} MB .rrd); CPU {cpu_s:.2f} s, all threads")
+    print(f"{per_day:.1f} s per simulated day (24 h of one scale's samples at 100 Hz), "
+          f"wall clock; CPU {cpu_s * 86400.0 / duration_s:.1f} s per day")
     if not args.keep:
         src.unlink()
         dst.unlink()

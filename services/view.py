@@ -1,10 +1,11 @@
 """``walkweigh view``: the Rerun picture of the bus, live or from a recording.
 
 Live, it subscribes to one scale's keys and logs each message as it comes (``shared/viz.py``).
-Given ``REC.mcap`` it reads the whole file, groups the messages by key and logs them in bulk
-(``send_columns``), so a day of one scale converts in seconds; a recording of raw samples
-and tag reads only (``walkweigh import-csv``, an acquire-only replay) is first segmented and
-weighed with the offline pipeline's cores, so it gives the same picture as a full one.
+Given ``REC.mcap`` it reads the file once and logs in bulk (``send_columns``): samples and
+detector traces in blocks of a thousand messages as they are read (memory stays bounded), the
+small messages at the end, so a day of one scale converts in seconds. A recording of raw
+samples and tag reads only (``walkweigh import-csv``, an acquire-only replay) is segmented and
+weighed with the same cores as ``walkweigh process``, so it gives the same picture as a full one.
 
 Sinks: ``--save FILE.rrd``; ``--web`` (the web viewer served on 127.0.0.1 only, by the
 ``rerun`` binary shipped in the wheel — the SDK's own servers bind 0.0.0.0); otherwise the
@@ -24,12 +25,14 @@ import sys
 import threading
 import time
 import urllib.parse
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections import Counter
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import rerun as rr
+import rerun.blueprint as rrb
 
 from shared import bus
 from shared import messages as m
@@ -323,47 +326,34 @@ def screenshot_web(url: str, png: str | Path, wait_s: float = 25.0,
 
 @dataclass
 class FileContents:
-    """The messages of a recording, grouped by key, decoded.
+    """Decoded messages of a recording, grouped by key.
 
     Attributes
     ----------
     by_key : dict[str, list[Message]]
         Messages per key expression, in file order.
-    rejected : int
-        Messages that did not decode, or of unknown schemas.
-    truncated : bool
-        The file had no footer; its complete chunks were read.
     """
 
     by_key: dict[str, list[m.Message]] = field(default_factory=dict)
-    rejected: int = 0
-    truncated: bool = False
 
     def of(self, name: str) -> list[tuple[str, list[m.Message]]]:
         """``(key, messages)`` pairs whose key belongs to ``KEYS[name]``."""
         return [(k, v) for k, v in self.by_key.items()
                 if (entry := key_for_topic(k)) is not None and entry.name == name]
 
-    def counts(self) -> dict[str, int]:
-        """Messages per key name."""
-        out: dict[str, int] = {}
-        for k, v in self.by_key.items():
-            entry = key_for_topic(k)
-            if entry is not None:
-                out[entry.name] = out.get(entry.name, 0) + len(v)
-        return out
 
+def iter_file(path: str | Path, report: ReadReport,
+              rejected: Counter[str] | None = None) -> Iterator[tuple[str, m.Message]]:
+    """Yield ``(key, message)`` for every walkweigh message of an MCAP recording, in file order.
 
-def read_file(path: str | Path) -> FileContents:
-    """Read and decode every walkweigh message of an MCAP recording.
+    Messages of unknown schemas or topics, or that do not decode, are counted in ``rejected``
+    (by reason) and skipped; a file cut short is read to its last complete chunk (``report``).
 
     Raises
     ------
     ValueError
         The file is not an MCAP file.
     """
-    out = FileContents()
-    report = ReadReport()
     known: dict[str, bool] = {}
     for rec in read_records(path, report=report):
         kind = m.BY_SCHEMA.get(rec.schema)
@@ -371,52 +361,101 @@ def read_file(path: str | Path) -> FileContents:
         if ok is None:
             ok = known[rec.topic] = key_for_topic(rec.topic) is not None
         if kind is None or not ok:
-            out.rejected += 1
+            if rejected is not None:
+                rejected["unknown schema or topic"] += 1
             continue
         try:
             msg = m.decode(kind, rec.data)
         except Exception as exc:  # noqa: BLE001 - a bad message is counted, logged, skipped
-            out.rejected += 1
+            if rejected is not None:
+                rejected[f"bad {rec.schema}"] += 1
             log.debug("skipping a bad %s message on %s: %s", rec.schema, rec.topic, exc)
             continue
-        out.by_key.setdefault(rec.topic, []).append(msg)
-    out.truncated = report.truncated
-    if report.truncated:
-        log.warning("%s was truncated (%s): showing what was readable", path, report.error)
-    return out
+        yield rec.topic, msg
 
 
-def derive(contents: FileContents, settings: Settings, herd: Mapping[str, float]) -> int:
+@dataclass
+class ConvertReport:
+    """What converting a recording logged.
+
+    Attributes
+    ----------
+    counts : dict[str, int]
+        Messages logged per key name (``samples``, ``trace``, ...), derived ones included.
+    derived : int
+        Crossings found by segmenting a recording that had none (0: none derived).
+    rejected : dict[str, int]
+        Messages skipped, by reason.
+    truncated : bool
+        The file had no footer; its complete chunks were read.
+    scales : list[ScalePaths]
+        The scales found, in first-seen order.
+    focus_ns : (int, int) or None
+        Where the blueprint opens (:func:`focus_window`).
+    """
+
+    counts: dict[str, int]
+    derived: int
+    rejected: dict[str, int]
+    truncated: bool
+    scales: list[ScalePaths]
+    focus_ns: tuple[int, int] | None
+
+
+#: Message types logged in blocks as they are read: they carry the samples, and holding a
+#: day of them as Python lists would take gigabytes.
+_STREAMED = (m.SampleBatch, m.DetectorTrace)
+
+
+class _Blocks:
+    """Per-key buffers of streamed messages, logged every ``block`` messages."""
+
+    def __init__(self, viz: Viz, block: int) -> None:
+        self.viz, self.block = viz, block
+        self.buffers: dict[str, list[m.Message]] = {}
+        self.counts: Counter[str] = Counter()
+
+    def push(self, key: str, msg: m.Message) -> None:
+        buf = self.buffers.setdefault(key, [])
+        buf.append(msg)
+        if len(buf) >= self.block:
+            self.flush(key)
+
+    def flush(self, key: str | None = None) -> None:
+        for k in [key] if key is not None else list(self.buffers):
+            buf = self.buffers.pop(k, [])
+            if buf:
+                self.viz.log_many(k, buf)
+                entry = key_for_topic(k)
+                self.counts[entry.name if entry else k] += len(buf)
+
+
+def _derive(path: str | Path, small: FileContents, blocks: _Blocks, settings: Settings,
+            herd: Mapping[str, float]) -> int:
     """Segment and weigh the raw samples and tags of a recording that has no crossings.
 
-    Adds crossings, detector traces and weights (as the services would have published them)
-    to ``contents``, for the first scale found; returns the number of crossings.
+    Reads the samples again, streaming, for the first scale found; tag reads are merged in by
+    time (a tag before a batch whose last sample is not earlier: the order ``walkweigh process``
+    uses). Detector traces go to ``blocks`` as they come; crossings and weights, as the services
+    would have published them, are added to ``small``. Returns the number of crossings.
     """
     from services.estimate.weigh import resolve_method, weigh
     from services.segment.service import crossing_message
     from services.segment.stream import SegmentStream
 
-    samples = contents.of("samples")
-    if not samples:
-        return 0
-    s_key, batches = samples[0]
-    p = paths_for_key(s_key)
-    tags = [r for k, v in contents.of("tags") if paths_for_key(k) == p for r in v]
-    events: list[tuple[int, int, m.Message]] = []
-    for n, b in enumerate(batches):
-        assert isinstance(b, m.SampleBatch)
-        if b.sample_t_ns:
-            events.append((b.sample_t_ns[-1], n, b))
-    events += [(r.t_ns, len(events) + n, r) for n, r in enumerate(tags)]
-    events.sort(key=lambda e: (e[0], e[1]))
+    p: ScalePaths | None = None
     method = resolve_method(settings.estimate.method)
     seg = settings.segment
     stream = SegmentStream(seg.min_alone_s, seg.long_crossing_s, herd.get)
     crossings: list[m.Message] = []
-    traces: list[m.Message] = []
     weights: list[m.Message] = []
+    traces = 0
+    tags: list[m.TagRead] = []
+    k_tag = 0
 
     def collect(found: list) -> None:
+        nonlocal traces
+        assert p is not None
         for c in found:
             msg = crossing_message(c, p.scale, len(crossings))
             crossings.append(msg)
@@ -429,23 +468,96 @@ def derive(contents: FileContents, settings: Settings, herd: Mapping[str, float]
             t, filt, det = stream.segmenter.drain_trace()
             tr = stream.segmenter.drain_transients()
             if len(t):
-                traces.append(m.DetectorTrace(
-                    seq=len(traces), t_ns=int(t[0]), scale=p.scale, sample_t_ns=t.tolist(),
+                blocks.push(p.key("trace"), m.DetectorTrace(
+                    seq=traces, t_ns=int(t[0]), scale=p.scale, sample_t_ns=t.tolist(),
                     filtered_kg=np.asarray(filt, dtype=float).tolist(),
                     detector=np.asarray(det, dtype=float).tolist(),
                     transients_t_ns=np.asarray(tr, dtype=np.int64).tolist()))
+                traces += 1
 
-    for _, _, msg in events:
-        if isinstance(msg, m.SampleBatch):
-            collect(stream.samples(np.asarray(msg.sample_t_ns, dtype=np.int64),
-                                   np.asarray(msg.force_kg, dtype=np.float64), msg.rate_hz))
-        elif isinstance(msg, m.TagRead):
-            collect(stream.tag(msg.t_ns, msg.tag))
+    batches = ((k, b) for k, b in iter_file(path, ReadReport()) if isinstance(b, m.SampleBatch))
+    for key, b in batches:
+        if p is None:
+            p = paths_for_key(key)
+            tags = sorted((r for k, v in small.of("tags") if paths_for_key(k) == p for r in v
+                           if isinstance(r, m.TagRead)), key=lambda r: r.t_ns)
+        if paths_for_key(key) != p or not b.sample_t_ns:
+            continue
+        while k_tag < len(tags) and tags[k_tag].t_ns <= b.sample_t_ns[-1]:
+            collect(stream.tag(tags[k_tag].t_ns, tags[k_tag].tag))
+            k_tag += 1
+        collect(stream.samples(np.asarray(b.sample_t_ns, dtype=np.int64),
+                               np.asarray(b.force_kg, dtype=np.float64), b.rate_hz))
+    if p is None:
+        return 0
+    for r in tags[k_tag:]:
+        collect(stream.tag(r.t_ns, r.tag))
     collect(stream.flush())
-    contents.by_key[p.key("crossings")] = crossings
-    contents.by_key[p.key("trace")] = traces
-    contents.by_key[p.key("weights")] = weights
+    blocks.flush()
+    small.by_key[p.key("crossings")] = crossings
+    small.by_key[p.key("weights")] = weights
     return len(crossings)
+
+
+def convert_file(path: str | Path, viz: Viz, settings: Settings,
+                 herd: Mapping[str, float] | None = None, derive_missing: bool = True,
+                 block: int = 1000) -> ConvertReport:
+    """Log a whole recording to ``viz``, in bulk, with bounded memory.
+
+    Samples and detector traces are logged every ``block`` messages as the file is read; the
+    other messages (tags, crossings, weights, health: small) are gathered and logged at the
+    end. A recording without crossings (raw samples and tags only) is segmented and weighed
+    first, when ``derive_missing``, so it gives the same picture as a full one.
+
+    Parameters
+    ----------
+    path : str or Path
+        MCAP recording.
+    viz : Viz
+        Where to log.
+    settings : Settings
+        Segment and estimate settings, for a recording that must be segmented.
+    herd : mapping, optional
+        ``tag -> reference weight, kg`` for the segmenter.
+    derive_missing : bool
+        Segment and weigh a recording that has no crossings.
+    block : int
+        Streamed messages per ``send_columns`` call (> 0).
+
+    Raises
+    ------
+    ValueError
+        The file is not an MCAP file, or ``block`` is not positive.
+    """
+    if block <= 0:
+        raise ValueError(f"block must be > 0, not {block}")
+    report = ReadReport()
+    rejected: Counter[str] = Counter()
+    small = FileContents()
+    blocks = _Blocks(viz, block)
+    scales: list[ScalePaths] = []
+    for key, msg in iter_file(path, report, rejected):
+        p = paths_for_key(key)
+        if p not in scales:
+            scales.append(p)
+        if isinstance(msg, _STREAMED):
+            blocks.push(key, msg)
+        else:
+            small.by_key.setdefault(key, []).append(msg)
+    blocks.flush()
+    derived = 0
+    if derive_missing and not small.of("crossings") and blocks.counts["samples"]:
+        derived = _derive(path, small, blocks, settings, herd or {})
+        log.info("%s has no crossings: segmented and weighed it (%d crossings)", path, derived)
+    counts = Counter(blocks.counts)
+    for name in ("tags", "crossings", "weights", "health"):
+        for key, msgs in small.of(name):
+            viz.log_many(key, msgs)
+            counts[name] += len(msgs)
+    if report.truncated:
+        log.warning("%s was truncated (%s): showing what was readable", path, report.error)
+    return ConvertReport(dict(counts), derived, dict(rejected), report.truncated, scales,
+                         focus_window(small))
 
 
 def focus_window(contents: FileContents, margin_s: float = 2.0) -> tuple[int, int] | None:
@@ -470,28 +582,6 @@ def focus_window(contents: FileContents, margin_s: float = 2.0) -> tuple[int, in
         end = max(end, crossings[k + 1].t_end_ns)
     margin = int(margin_s * 1e9)
     return start - margin, end + margin
-
-
-def scales_of(keys: Iterable[str]) -> list[ScalePaths]:
-    """The distinct scales of some key expressions, in first-seen order."""
-    out: list[ScalePaths] = []
-    for k in keys:
-        p = paths_for_key(k)
-        if p not in out:
-            out.append(p)
-    return out
-
-
-#: Logging order: the samples first, so the plots' ranges are set by the raw force.
-_ORDER = ("samples", "trace", "tags", "crossings", "weights", "health")
-
-
-def log_contents(viz: Viz, contents: FileContents) -> dict[str, int]:
-    """Log every message of a recording in bulk; return the messages logged per key name."""
-    for name in _ORDER:
-        for key, msgs in contents.of(name):
-            viz.log_many(key, msgs)
-    return contents.counts()
 
 
 # --------------------------------------------------------------------------- live
@@ -550,13 +640,14 @@ def view_live(session, settings: Settings, viz: Viz, stop: threading.Event,
 
 # --------------------------------------------------------------------------- command
 
-def _open_sink(args: argparse.Namespace, rec: rr.RecordingStream, bp, environ: Mapping[str, str]
-               ) -> RerunServer | None:
+def _open_sink(args: argparse.Namespace, rec: rr.RecordingStream, bp: rrb.Blueprint | None,
+               environ: Mapping[str, str]) -> RerunServer | None:
     if args.save:
         rec.save(args.save, default_blueprint=bp)
         return None
-    if args.web or has_display(environ):
-        server = start_rerun(bool(args.web), environ)
+    web = bool(args.web or getattr(args, "screenshot", None))
+    if web or has_display(environ):
+        server = start_rerun(web, environ)
         rec.connect_grpc(server.grpc_url, default_blueprint=bp)
         if server.web_url:
             print(f"web viewer: {server.web_url}", flush=True)
@@ -568,6 +659,8 @@ def run(args: argparse.Namespace, environ: Mapping[str, str]) -> int:
     """``walkweigh view [REC.mcap]``."""
     settings = settings_from_args(args, environ)
     setup_logging(settings.log_level, "view", args.log_json)
+    if args.screenshot and not args.recording:
+        raise ValueError("--screenshot needs a recording (walkweigh view REC.mcap --screenshot PNG)")
     stop = stop_on_signals()
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=args.recording_id)
     viz = Viz(rec)
@@ -577,25 +670,28 @@ def run(args: argparse.Namespace, environ: Mapping[str, str]) -> int:
             if not Path(args.recording).is_file():
                 raise ValueError(f"{args.recording} does not exist")
             t0 = time.perf_counter()
-            contents = read_file(args.recording)
-            if not contents.of("crossings") and not args.raw_only:
-                herd: dict[str, float] = {}
-                if args.herd:
-                    from services.store.db import read_herd_csv
+            herd: dict[str, float] = {}
+            if args.herd:
+                from services.store.db import read_herd_csv
 
-                    herd, _ = read_herd_csv(args.herd)
-                n = derive(contents, settings, herd)
-                log.info("%s has no crossings: segmented and weighed it (%d crossings)",
-                         args.recording, n)
-            scales = scales_of(contents.by_key) or [ScalePaths(settings.bus.farm, settings.bus.scale)]
-            bp = blueprint(scales, focus_window(contents))
-            server = _open_sink(args, rec, bp, environ)
-            counts = log_contents(viz, contents)
+                herd, _ = read_herd_csv(args.herd)
+            # The sink opens first so the samples stream out as they are read; the layout,
+            # which opens on a crowded crossing, is known only at the end.
+            server = _open_sink(args, rec, None, environ)
+            rep = convert_file(args.recording, viz, settings, herd, not args.raw_only)
+            scales = rep.scales or [ScalePaths(settings.bus.farm, settings.bus.scale)]
+            rec.send_blueprint(blueprint(scales, rep.focus_ns))
             rec.flush()
-            summary = ", ".join(f"{v} {k}" for k, v in sorted(counts.items()))
+            summary = ", ".join(f"{v} {k}" for k, v in sorted(rep.counts.items()))
             print(f"{args.recording}: logged {summary} in {time.perf_counter() - t0:.1f} s",
                   file=sys.stderr)
-            if server is not None:
+            for reason, n in sorted(rep.rejected.items()):
+                print(f"  skipped {n} message(s): {reason}", file=sys.stderr)
+            if server is not None and args.screenshot:
+                page = screenshot_web(server.web_url, args.screenshot, wait_s=args.screenshot_wait)
+                print(f"{args.screenshot}: screenshot of {page['title']!r} "
+                      f"after {page['waited_s']} s", file=sys.stderr)
+            elif server is not None:
                 print("serving until Ctrl-C", file=sys.stderr)
                 while not stop.wait(0.5) and server.proc.poll() is None:
                     pass
@@ -612,7 +708,7 @@ def run(args: argparse.Namespace, environ: Mapping[str, str]) -> int:
         rec.disconnect()
         # A native viewer is the user's window and stays open; a web server has no use
         # once this command ends.
-        if server is not None and args.web:
+        if server is not None and server.web_url:
             server.stop()
     return 0
 
@@ -629,6 +725,11 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--save", metavar="FILE.rrd", help="write an .rrd file instead of showing")
     p.add_argument("--web", action="store_true",
                    help="serve the web viewer on 127.0.0.1 and print its address")
+    p.add_argument("--screenshot", metavar="PNG",
+                   help="with REC.mcap: serve the web viewer, save a headless-Chromium screenshot "
+                        "of it to PNG, and exit (needs Debian's chromium)")
+    p.add_argument("--screenshot-wait", type=float, default=25.0, metavar="S",
+                   help="time the page gets before the screenshot (default %(default)s s)")
     p.add_argument("--duration", type=float, help="live: stop after this many seconds")
     p.add_argument("--herd", help="HERD.csv (tag,reference_weight_kg) to segment a raw recording")
     p.add_argument("--raw-only", action="store_true",

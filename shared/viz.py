@@ -61,6 +61,8 @@ _FILTERED_COLOR = 0x1565C0FF
 _DETECTOR_COLOR = 0x6A1B9AFF
 _TRANSIENT_COLOR = 0xD81B60FF
 _TAG_COLOR = 0x00838FFF
+#: How much filtered force is kept to place late transient markers on, ns.
+_MARKER_HISTORY_NS = 60_000_000_000
 #: State value that hides a lane (between intervals).
 _IDLE = ""
 
@@ -258,8 +260,7 @@ class Viz:
     logged: int = 0
     _styled: set[ScalePaths] = field(default_factory=set)
     _lanes: dict[str, _Lane] = field(default_factory=dict)
-    _last_filtered: tuple[np.ndarray, np.ndarray] = field(
-        default_factory=lambda: (np.zeros(0, np.int64), np.zeros(0)))
+    _last_filtered: dict[ScalePaths, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
 
     def _paths(self, key: str) -> ScalePaths:
         p = paths_for_key(key)
@@ -303,14 +304,13 @@ class Viz:
         _scalars(self.rec, p.filtered, t, f)
         _scalars(self.rec, p.detector, t, det)
         tr = np.fromiter((x for d in traces for x in d.transients_t_ns), dtype=np.int64)
-        if len(t):
-            # A transient can be reported a message after the samples it lies in: keep the
-            # previous trace so the marker sits on the filtered curve.
-            t0, f0 = self._last_filtered
-            tt, ff = np.concatenate([t0, t]), np.concatenate([f0, f])
-            self._last_filtered = (t, f)
-        else:
-            tt, ff = self._last_filtered
+        # A transient is reported once the detector has seen the samples after it, so it can
+        # come several messages after the samples it lies in: keep the last minute of the
+        # filtered curve to put each marker on it.
+        t0, f0 = self._last_filtered.get(p, (np.zeros(0, np.int64), np.zeros(0)))
+        tt, ff = np.concatenate([t0, t]), np.concatenate([f0, f])
+        keep = tt >= tt[-1] - _MARKER_HISTORY_NS if len(tt) else slice(None)
+        self._last_filtered[p] = (tt[keep], ff[keep])
         if len(tr):
             # Relative times: epoch ns do not fit a float64 mantissa.
             y = np.interp(tr - tt[0], tt - tt[0], ff) if len(tt) else np.zeros(len(tr))

@@ -24,7 +24,15 @@ from PIL import Image  # a dependency of rerun-sdk
 from services.acquire.sources import Samples, session_events, sim_sessions
 from services.cli import main as cli_main
 from services.pipeline import process_file
-from services.view import Viz, read_file, screenshot_web, start_rerun, view_live
+from services.view import (
+    FileContents,
+    Viz,
+    convert_file,
+    focus_window,
+    screenshot_web,
+    start_rerun,
+    view_live,
+)
 from shared import bus
 from shared import messages as m
 from shared.config import BusSettings, Settings, load_settings
@@ -156,6 +164,23 @@ def test_view_of_a_simulated_milking_matches_the_offline_pipeline(tmp_path: Path
     reader = rr.chunk.RrdReader(rrd)
     assert reader.blueprints(), "the layout must travel with the file"
 
+    # Streaming in small blocks gives the same picture as the command's default blocks.
+    small_rrd = tmp_path / "blocks.rrd"
+    rec = rr.RecordingStream("walkweigh-test")
+    rec.save(small_rrd)
+    rep = convert_file(rec_path, Viz(rec), load_settings(None, {}), block=7)
+    rec.flush()
+    rec.disconnect()
+    assert rep.derived == len(results) and rep.counts["samples"] == len(t_ns) // 100 + (
+        len(t_ns) % 100 > 0)
+    again = _load(small_rrd)
+    assert set(again) == set(data)
+    for entity in (f"{ROOT}/raw/samples/force_kg", f"{ROOT}/trace/detector/filtered_kg",
+                   f"{ROOT}/trace/detector/transients", f"{ROOT}/crossings/chosen_kg/ok"):
+        np.testing.assert_array_equal(_ns(again[entity]), _ns(data[entity]))
+        np.testing.assert_array_equal(_scalars(again[entity]), _scalars(data[entity]))
+    assert _states(again[f"{ROOT}/crossings/chosen"]) == states
+
 
 def _hand_messages() -> list[tuple[str, m.Message]]:
     """Two cows, the second stepping on before the first left; one trace; one weight each."""
@@ -224,11 +249,20 @@ def test_hand_written_messages_give_exact_entities_and_values(tmp_path: Path) ->
     with McapWriter(rec_path) as w:
         for key, msg in _hand_messages():
             w.write_message(key, msg)
-    contents = read_file(rec_path)
-    assert contents.counts() == {"samples": 1, "tags": 1, "trace": 1, "crossings": 2,
-                                 "weights": 2, "health": 1}
     assert cli_main(["view", str(rec_path), "--save", str(rrd)]) == 0
     _check_hand_rrd(rrd)
+
+
+def test_the_layout_opens_on_the_first_weighed_crowded_pair() -> None:
+    s = 1_000_000_000
+    crossings = [msg for _, msg in _hand_messages() if isinstance(msg, m.Crossing)]
+    contents = FileContents({P.key("crossings"): list(crossings)})
+    # Crossing #0 (crowded, ok) from her step-on, to the end of #1's chosen interval: #1
+    # shared the platform with her.
+    assert focus_window(contents, margin_s=2.0) == (T0, T0 + 14 * s)
+    assert focus_window(FileContents({P.key("crossings"): crossings[1:]}), margin_s=0.0) == (
+        T0 + 8 * s, T0 + 15 * s)
+    assert focus_window(FileContents()) is None
 
 
 def test_live_view_saves_what_crosses_a_real_zenoh_hub(tmp_path: Path, hub_endpoint: str) -> None:
