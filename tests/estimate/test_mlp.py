@@ -83,3 +83,23 @@ def test_estimate_mlp_on_walking_signals_and_range_flag():
     assert est.status == "ok"
     assert est.weight_kg == pytest.approx(620.0, rel=0.01)
     assert estimate_mlp(walk(1100.0, 30.0), 100.0, m).status == "out_of_training_range"
+
+
+def test_crossing_time_as_optional_third_input():
+    from services.estimate.mlp import FEATURES_3, features_of
+
+    rng = np.random.default_rng(6)
+    feats, ws = [], []
+    for _ in range(40):
+        tc = rng.uniform(0.8, 2.0)
+        w = rng.uniform(500, 750)
+        t = np.arange(int(tc * 100)) / 100.0
+        x = w + (60 / tc) * np.sin(2 * np.pi * 1.8 * t + rng.uniform(0, 6))
+        feats.append(features_of(x, 100.0, FEATURES_3))
+        ws.append(w)
+    feats = np.array(feats)
+    assert feats.shape == (40, 3)
+    assert feats[:, 2] == pytest.approx(np.round(feats[:, 2] * 100) / 100)
+    m = train_mlp(feats, np.array(ws), "scg", features=FEATURES_3)
+    assert m.features == FEATURES_3
+    assert np.mean(np.abs(m.predict(feats) - ws)) < 0.01 * np.mean(ws)
