@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -115,6 +116,8 @@ def main() -> None:
           f"({dst.stat().st_size / 1e6:.1f} MB .rrd); CPU {cpu_s:.2f} s, all threads")
     print(f"{per_day:.1f} s per simulated day (24 h of one scale's samples at 100 Hz), "
           f"wall clock; CPU {cpu_s * 86400.0 / duration_s:.1f} s per day")
+    rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"peak resident memory of this process {rss_mb:.0f} MB (simulation included)")
     if not args.keep:
         src.unlink()
         dst.unlink()
