@@ -9,11 +9,19 @@ import numpy as np
 import pytest
 
 from services.cli import main
+from services.simtools import reference_herd
+from services.store.db import Database
 from services.store.pg import TempPostgres
+from shared import bus
 from shared import messages as m
+from tests.store.test_store_service import WEIGHTS, _System, _wait
+
+cli = main
 
 KFINO = Path("/work/shared/data/kfino")
 DAY = 86400
+#: Simulator and replay speed of the replay test (see the report on --max).
+SPEED = "20"
 
 
 def _import(data_dir, name, *extra):
@@ -145,3 +153,60 @@ def test_the_commands_work_on_postgresql(postgres, tmp_path, capsys):
     assert main(["export", "--csv", str(out), "--data-dir", str(tmp_path), *cfg]) == 0
     assert len(out.read_text().splitlines()) == 204
     json.loads(m.encode(herd))  # the reply is plain JSON
+
+
+@pytest.fixture
+def system(tmp_path, hub_endpoint):
+    s = _System(tmp_path, hub_endpoint)
+    yield s
+    s.close()
+
+
+def test_replay_gives_the_live_weights(system):
+    """A live run, then its recording replayed through fresh services and processed offline."""
+    seed, cows = 11, 4
+    live, again = system.folder / "live", system.folder / "again"
+    for d in (live, again):
+        db = Database(d / "walkweigh.sqlite")
+        for tag, kg in reference_herd(seed, cows).items():
+            db.set_reference(tag, kg)
+        db.close()
+    weights: list[m.Weight] = []
+    sub = bus.subscribe(system.hub, WEIGHTS, m.Weight, lambda k, w: weights.append(w))
+
+    def run(data_dir: Path, source_args: tuple[str, ...]) -> list[tuple]:
+        weights.clear()
+        for name in ("store", "segment", "estimate"):
+            system.start(name, data_dir=data_dir)
+        _wait(system.store_ready, 60, "the store")
+        src = system.start(*source_args, data_dir=data_dir)
+        assert src.wait(120) == 0, system.log(source_args[0])
+
+        def stored():
+            db = Database(data_dir / "walkweigh.sqlite")
+            try:
+                return db.weighings()
+            finally:
+                db.close()
+
+        _wait(lambda: weights and len(stored()) == len(weights) and len(weights) >= cows - 1, 60,
+              f"the weights of {data_dir.name}")
+        for name in ("estimate", "segment", "store"):
+            assert system.stop(name) == 0, system.log(name)
+        return [(w.tag, w.t_ns, w.crossing_index, w.status, w.weight_kg) for w in stored()]
+
+    first = run(live, ("acquire", "--source", "sim", "--seed", str(seed), "--cows", str(cows),
+                       "--groups", "1", "--speed", SPEED))
+    (rec,) = (live / "recordings").glob("*.mcap")
+    second = run(again, ("cli", "replay", str(rec), "--speed", SPEED))
+    sub.undeclare()
+    assert second == first, "replay must give exactly the live weights"
+    out = system.folder / "offline.jsonl"
+    herd = system.folder / "herd.csv"
+    herd.write_text("tag,reference_weight_kg\n" + "".join(
+        f"{tag},{kg!r}\n" for tag, kg in reference_herd(seed, cows).items()))
+    assert cli(["process", str(rec), "--herd", str(herd), "--out", str(out)]) == 0
+    offline = [json.loads(line) for line in out.read_text().splitlines()]
+    # `process` prints weights rounded to 0.01 kg (shared.messages.weight_record)
+    assert [(r["tag"], r["status"], r["weight_kg"]) for r in offline] == \
+        [(t, s, None if kg is None else round(kg, 2)) for t, _, _, s, kg in first]

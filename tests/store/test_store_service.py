@@ -1,0 +1,250 @@
+"""The store as a real process on a real bus: kill -9, restarts, queries, replay.
+
+Each test runs its own Zenoh router (in this process) on a free loopback port and starts the
+services as ``python -m services.<name>`` child processes, as ``walkweigh up`` does.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+from services.acquire import sources
+from services.cli import main as cli
+from services.simtools import reference_herd
+from services.store import service as store_service
+from services.store.commands import import_weighings
+from services.store.db import Database
+from services.store.reports import cow_report, history_message
+from shared import bus
+from shared import messages as m
+from shared.config import BusSettings, Settings, StoreSettings
+from shared.keys import KEYS
+from shared.recording import ReadReport, read_records
+
+ROOT = Path(__file__).resolve().parents[2]
+FARM, SCALE = "demo", "scale1"
+SAMPLES = KEYS["samples"].expr(FARM, SCALE)
+WEIGHTS = KEYS["weights"].expr(FARM, SCALE)
+
+
+def _wait(cond, timeout_s, what):
+    """Poll ``cond`` until true; fail naming ``what`` if it never is (a liveness bound only)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return
+        time.sleep(0.05)
+    pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
+
+
+class _System:
+    """A router hub in this process and services as child processes, logs in ``folder``."""
+
+    def __init__(self, folder: Path, hub: str) -> None:
+        self.folder = folder
+        self.hub_endpoint = hub
+        self.hub = bus.open_session(BusSettings(mode="router", listen=(hub,), connect=()))
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.runs = Counter()
+
+    def start(self, name: str, *extra: str, data_dir: Path | None = None) -> subprocess.Popen:
+        module = ["-m", "services.cli", *extra[:1]] if name == "cli" else ["-m", f"services.{name}"]
+        rest = extra[1:] if name == "cli" else extra
+        argv = [sys.executable, *module, "--connect", self.hub_endpoint, "--listen", "tcp/127.0.0.1:0",
+                "--data-dir", str(data_dir or self.folder / "data"), *rest]
+        self.runs[name] += 1
+        log = open(self.folder / f"{name}-{self.runs[name]}.log", "w")  # noqa: SIM115 - child's
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": str(ROOT)}
+        p = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                             cwd=ROOT, env=env)
+        self.procs[name] = p
+        return p
+
+    def store_ready(self) -> bool:
+        return bus.query(self.hub, KEYS["herd_latest"].expr(FARM), m.HerdLatest, 0.5) is not None
+
+    def stop(self, name: str, timeout_s: float = 30.0) -> int:
+        p = self.procs.pop(name)
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+        return p.wait(timeout_s)
+
+    def close(self) -> None:
+        for name in list(self.procs):
+            try:
+                self.stop(name, 15)
+            except subprocess.TimeoutExpired:
+                self.procs.get(name, None) and self.procs[name].kill()
+        self.hub.close()
+
+    def log(self, name: str) -> str:
+        return "\n".join(p.read_text()[-2000:] for p in sorted(self.folder.glob(f"{name}-*.log")))
+
+
+@pytest.fixture
+def system(tmp_path, hub_endpoint):
+    s = _System(tmp_path, hub_endpoint)
+    yield s
+    s.close()
+
+
+def _records(data_dir: Path, topic: str) -> list[m.Message]:
+    out = []
+    for path in sorted((data_dir / "recordings").glob("*.mcap")):
+        out += [r.decode() for r in read_records(path) if r.topic == topic]
+    return out
+
+
+def _batch(i: int, t0: int) -> m.SampleBatch:
+    t = t0 + i * 200_000_000
+    return m.SampleBatch(seq=i, t_ns=t, scale=SCALE, rate_hz=100.0,
+                         sample_t_ns=[t + k * 10_000_000 for k in range(20)],
+                         force_kg=[600.0] * 20, flags=[], first_index=20 * i)
+
+
+def test_kill_9_loses_at_most_about_a_second(system, capsys):
+    data = system.folder / "data"
+    system.start("store")
+    _wait(system.store_ready, 60, "the store's queryables")
+    # A plain publisher, no cache: what is measured is the recorder's own bound.
+    pub_session = bus.open_session(BusSettings(connect=(system.hub_endpoint,)))
+    try:
+        raw = pub_session.declare_publisher(SAMPLES)
+        _wait(lambda: raw.matching_status.matching, 30, "the store's subscriber")
+        rate_hz, t0 = 50.0, time.time_ns()
+        sent = 0
+        start = time.monotonic()
+        while time.monotonic() - start < 4.0:
+            raw.put(m.encode(_batch(sent, t0)))
+            sent += 1
+            time.sleep(1 / rate_hz)
+        system.procs["store"].send_signal(signal.SIGKILL)
+        assert system.stop("store") == -signal.SIGKILL
+    finally:
+        pub_session.close()
+    (path,) = (data / "recordings").glob("*.mcap")
+    report = ReadReport()
+    got = [r.decode() for r in read_records(path, report=report) if r.topic == SAMPLES]
+    assert report.truncated, "a killed writer leaves no footer"
+    assert [b.seq for b in got] == list(range(len(got))), "complete chunks are a gap-free prefix"
+    lost_s = (sent - len(got)) / rate_hz
+    with capsys.disabled():
+        print(f"\nkill -9: {sent} batches sent at {rate_hz:g}/s, {len(got)} recorded, "
+              f"{lost_s:.2f} s lost (store.flush_s = 1)")
+    assert len(got) > 0 and lost_s <= 2.0
+    fixed = path.with_suffix(".recovered.mcap")
+    assert cli(["recover", str(path)]) == 0
+    report = ReadReport()
+    again = [r.decode() for r in read_records(fixed, report=report) if r.topic == SAMPLES]
+    assert not report.truncated and again == got
+
+
+def test_queries_history_herd_and_unknown_tag(tmp_path, hub_endpoint):
+    data = tmp_path / "data"
+    db = Database(data / "walkweigh.sqlite")
+    import_weighings(db, "/work/shared/data/kfino/spring1.csv", "IDE", "Poids", "Day")
+    db.set_reference("982000000000002", 655.0)
+    ewe = "250016286863027"
+    want = history_message(cow_report(db, ewe), 0)
+    db.close()
+    hub = bus.open_session(BusSettings(mode="router", listen=(hub_endpoint,), connect=()))
+    store_session = bus.open_session(BusSettings(connect=(hub_endpoint,)))
+    settings = Settings(bus=BusSettings(connect=(hub_endpoint,)), store=StoreSettings(data_dir=str(data)))
+    stop = threading.Event()
+    thread = threading.Thread(target=store_service.main, args=(store_session, settings, stop))
+    thread.start()
+    try:
+        herd_key = KEYS["herd_latest"].expr(FARM)
+        _wait(lambda: bus.query(hub, herd_key, m.HerdLatest, 0.5) is not None, 30, "the store")
+        herd = bus.query(hub, herd_key, m.HerdLatest, 10.0)
+        assert [c.tag for c in herd.cows] == ["250016286863027", "982000000000002"]
+        assert herd.cows[1].latest_kg is None and herd.cows[0].latest_kg == want.latest_kg
+        hist = bus.query(hub, KEYS["cow_history"].expr(FARM, tag=ewe), m.CowHistory, 10.0)
+        assert hist.days == want.days and hist.passes == 203 and hist.alerts == want.alerts
+        replies = list(hub.get(KEYS["cow_history"].expr(FARM, tag="999000000000000"), timeout=10.0))
+        assert len(replies) == 1 and replies[0].ok is None
+        assert b"unknown tag 999000000000000" in replies[0].err.payload.to_bytes()
+        ref = bus.query(hub, KEYS["reference"].expr(FARM, tag="982000000000002"), m.ReferenceWeight, 10.0)
+        assert (ref.weight_kg, ref.source) == (655.0, "herd")
+        # a new weighing shows in the next history reply (no stale cache)
+        pub = bus.Publisher(hub, WEIGHTS)
+        pub.put(m.Weight(seq=pub.next_seq(), t_ns=time.time_ns(), scale=SCALE, crossing_index=0,
+                         tag=ewe, weight_kg=70.0, uncertainty_kg=1.0, status="ok", method="mean"))
+        _wait(lambda: bus.query(hub, KEYS["cow_history"].expr(FARM, tag=ewe), m.CowHistory, 2.0).passes
+              == 204, 30, "the new weighing in the history")
+        pub.undeclare()
+    finally:
+        stop.set()
+        thread.join(30)
+        store_session.close()
+        hub.close()
+
+
+def _sim_truth(seed: int, cows: int) -> int:
+    """Samples the simulated session has."""
+    return sum(len(e.t_ns) for e in sources.simulated(seed, cows, 1, 100.0, 0, 20)
+               if not isinstance(e, sources.TagEvent))
+
+
+def test_nothing_is_lost_while_the_store_is_down(system):
+    """kill -9 the store for 10 s mid-session: every sample and weight still gets recorded once."""
+    seed, cows = 3, 6
+    data = system.folder / "data"
+    db = Database(data / "walkweigh.sqlite")
+    for tag, kg in reference_herd(seed, cows).items():
+        db.set_reference(tag, kg)
+    db.close()
+    weights: list[m.Weight] = []
+    indices: list[int] = []
+    subs = [bus.subscribe(system.hub, WEIGHTS, m.Weight, lambda k, w: weights.append(w)),
+            bus.subscribe(system.hub, SAMPLES, m.SampleBatch, lambda k, b: indices.append(b.first_index))]
+    for name in ("store", "segment", "estimate"):
+        system.start(name)
+    _wait(system.store_ready, 60, "the store")
+    acquire = system.start("acquire", "--source", "sim", "--seed", str(seed), "--cows", str(cows),
+                           "--groups", "1", "--speed", "4")
+    _wait(lambda: len(indices) >= 60, 60, "samples flowing")
+    system.procs["store"].send_signal(signal.SIGKILL)
+    assert system.stop("store") == -signal.SIGKILL
+    down_from = len(indices)
+    time.sleep(10.0)  # the store stays down while the session goes on
+    published_while_down = len(indices) - down_from
+    system.start("store")
+    acquire.wait(120)
+    assert acquire.returncode == 0, system.log("acquire")
+    n_samples = _sim_truth(seed, cows)
+    assert indices and indices[-1] + 20 >= n_samples > indices[-1]
+    con_db = lambda: Database(data / "walkweigh.sqlite")  # noqa: E731
+
+    def db_count():
+        d = con_db()
+        try:
+            return d.count_weighings()
+        finally:
+            d.close()
+
+    _wait(lambda: weights and db_count() == len(weights), 60,
+          f"{len(weights)} weights in the database\n{system.log('store')}")
+    assert system.stop("store") == 0
+    for s in subs:
+        s.undeclare()
+    recorded = _records(data, SAMPLES)
+    counts = Counter(b.first_index for b in recorded)
+    assert published_while_down > 20, "the outage must span part of the session"
+    assert sorted(counts) == sorted(set(indices)) == list(range(0, indices[-1] + 1, 20))
+    assert max(counts.values()) == 1, "a batch recorded twice"
+    assert sum(len(b.force_kg) for b in recorded) == n_samples
+    d = con_db()
+    stored = Counter((w.crossing_index, w.t_ns, w.tag) for w in d.weighings())
+    d.close()
+    assert stored == Counter((w.crossing_index, w.t_ns, w.tag) for w in weights)
+    assert len(_records(data, WEIGHTS)) == len(weights)
