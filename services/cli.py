@@ -63,6 +63,9 @@ def _add_up(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="one JSON object per weight")
     p.add_argument("--method", help="estimator (default: chosen by measurement)")
     p.add_argument("--herd", help="HERD.csv to import before starting")
+    p.add_argument("--view", nargs="?", const="auto", metavar="web|native|FILE.rrd",
+                   help="show the running system in Rerun: the web viewer on 127.0.0.1, the native "
+                        "viewer, or save to an .rrd file (default: native with a display, else web)")
     p.set_defaults(func=_cmd_up)
 
 

@@ -158,6 +158,7 @@ def up(args: argparse.Namespace, environ: Mapping[str, str]) -> int:
         ]
         t_start = time.monotonic()
         deadline = t_start + args.duration if args.duration else None
+        viewer: subprocess.Popen | None = None
         try:
             for name in ("store", "estimate", "segment"):
                 children[name].start(env)
@@ -170,14 +171,34 @@ def up(args: argparse.Namespace, environ: Mapping[str, str]) -> int:
                     log.error("a service exited during start-up")
                     return 1
                 time.sleep(0.05)
+            if args.view:
+                viewer = _start_viewer(args, settings, env)
             children["acquire"].start(env)
             _supervise(children, env, stop, deadline)
         finally:
             _shutdown(children)
+            if viewer is not None and viewer.poll() is None:
+                viewer.send_signal(signal.SIGTERM)
+                try:
+                    viewer.wait(30)
+                except subprocess.TimeoutExpired:
+                    viewer.kill()
             for s in subs:
                 s.undeclare()
     log.info("stopped after %.1f s, %d weights", time.monotonic() - t_start, weights)
     return 0
+
+
+def _start_viewer(args: argparse.Namespace, settings: Settings, env: Mapping[str, str]) -> subprocess.Popen:
+    from services.view import has_display, start_viewer_process
+
+    mode = args.view
+    if mode == "auto":
+        mode = "native" if has_display(env) else "web"
+    sink = [] if mode == "native" else ["--web"] if mode == "web" else ["--save", mode]
+    log.info("viewer: %s", mode)
+    return start_viewer_process(["--connect", args.hub, "--farm", settings.bus.farm,
+                                 "--scale-name", settings.bus.scale, *sink], env)
 
 
 def _supervise(children: dict[str, _Child], env: Mapping[str, str], stop: threading.Event,

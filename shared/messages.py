@@ -226,10 +226,12 @@ class DetectorTrace(Message, frozen=True, kw_only=True):
     ----------
     sample_t_ns : list[int]
         Time of each trace point, ns.
-    filtered_kg : list[float]
-        Zero-frequency (moving mean) filtered force, kg (thesis §5.1).
-    detector : list[float]
-        Magnitude of the first non-zero DFT bin over the sliding window (thesis Fig. 5.4).
+    filtered_kg : list[float or None]
+        Zero-frequency (moving mean) filtered force, kg (thesis §5.1); None where undefined
+        (the window not yet full, a gap).
+    detector : list[float or None]
+        Magnitude of the first non-zero DFT bin over the sliding window (thesis Fig. 5.4);
+        None where undefined.
     transients_t_ns : list[int]
         Times of transients detected since the previous trace message.
     """
@@ -237,8 +239,8 @@ class DetectorTrace(Message, frozen=True, kw_only=True):
     SCHEMA: ClassVar[str] = "walkweigh.DetectorTrace/1"
     scale: str
     sample_t_ns: list[int]
-    filtered_kg: list[float]
-    detector: list[float]
+    filtered_kg: list[float | None]
+    detector: list[float | None]
     transients_t_ns: list[int] = []
 
 
