@@ -12,7 +12,9 @@ Prints, over the sessions of ``--seeds`` (keep >= 1000: seeds 0-99 are for devel
   their read was missed, an untagged crossing over their pass;
 - tag correct: share of weighed tagged crossings whose interval lies in the tagged cow's pass;
 - weighed: share of cows with a true alone interval >= min_alone_s that were weighed;
-- weight error: |mean of chosen samples - true weight| / true weight (median, p95).
+- weight error: |mean of chosen samples - true weight| / true weight (median, p95), over
+  crossings inside a true interval; and the same for every weighed tagged crossing against
+  the tagged cow's weight, inside or not (what the estimate service would report).
 
 Reference weights are the true weights times (1 + N(0, 2 %)) (earlier days' weighings),
 and ``--no-ref`` of the cows have none (new cows).
@@ -96,6 +98,9 @@ def score(s, out, min_alone_s, m):
                 m["inside_own"] += 1
             if cow is not None and cow.t_on_s - 0.05 <= a and b <= cow.t_off_s + 0.05:
                 m["tag_correct"] += 1
+            if cow is not None:
+                # what the estimate service would report, inside the true interval or not
+                m["tagged_err"].append(abs(c.samples_kg.mean() - cow.weight_kg) / cow.weight_kg)
         else:
             m["untagged_weighed"] += 1
     for cow in s.cows:
@@ -144,7 +149,7 @@ def main() -> None:
     m = {k: 0 for k in ("weighed_crossings", "inside_any", "inside_own", "tagged_weighed",
                         "untagged_weighed", "tag_correct", "cows", "found", "unweighable_true",
                         "unweighable_flagged", "weighable", "weighable_weighed")}
-    m.update(start_err_ms=[], end_err_ms=[], weight_err=[])
+    m.update(start_err_ms=[], end_err_ms=[], weight_err=[], tagged_err=[])
     seeds = parse_seeds(args.seeds)
     tic = time.perf_counter()
     n_samples = 0
@@ -174,6 +179,11 @@ def main() -> None:
     print(f"found at all              : {share('found', 'cows')}")
     print(f"weighable (>= min_alone) weighed: {share('weighable_weighed', 'weighable')}")
     print(f"weight error of chosen part: {q('weight_err', (50, 95), scale=100, unit=' %')}")
+    te = np.asarray(m["tagged_err"])
+    print(f"weight error, every weighed tagged crossing vs that cow: "
+          f"{q('tagged_err', (50, 95, 99), scale=100, unit=' %')} "
+          f"max={100 * te.max() if te.size else float('nan'):.1f} %, "
+          f"> 2 %: {int((te > 0.02).sum())}/{te.size}")
     print(f"speed: {n_samples / toc:,.0f} samples/s ({n_samples} samples in {toc:.1f} s)")
 
 

@@ -725,7 +725,7 @@ class Segmenter:
         if ref is not None and not (math.isfinite(ref) and ref > 0):
             ref = None
         b_cut = b
-        rejected_rise = False  # a rise before the read was this cow's own hind-on
+        hind_on: int | None = None  # the last rise before the read that was her own hind-on
         if right_kind == "tag":
             # Her own hind-on is a rise of the same size, and the next cow's step-on can hide
             # behind this cow's front legs leaving at the same moment; so a rise only counts
@@ -736,10 +736,14 @@ class Segmenter:
                     continue
                 before = [sub for sub in subs
                           if ep.sec_cut <= (sub.start + sub.end) // 2 and sub.end <= k]
+                if ep.sec_left == "tag":
+                    # judged as the choice will judge them: not alone before her own read
+                    before = [self._clip_core(ep, sub, a + self._guard) for sub in before]
                 if any(self.cost.judge(sub, ref)[0] for sub in before):
                     b_cut = k
                     break
-                rejected_rise = True
+                if hind_on is None:
+                    hind_on = k
         if b_cut != b:
             # the two step-ons bound this cow's stretch: no subsection may straddle them
             subs, _, _ = self._subsections(ep, lo, hi, lo_kind, hi_kind, [*forced, b_cut])
@@ -754,19 +758,22 @@ class Segmenter:
             if a <= pk < b:
                 self._transients.append(self._time(pk))
         chosen, reason = self._choose(mine, ref, crowded)
+        unseen_step_on = crowded and b_cut == b and hind_on is not None
+        if chosen is None and unseen_step_on and ref is not None:
+            chosen, reason = self._after_hind_on(ep, mine, hind_on, a, b, ref, reason)
         # "long" is about how long she stood alone, before a crowd trims what is kept
         plateau_s = (chosen.core_end - chosen.core_start) / self.params.rate_hz if chosen else 0.0
         leader = ep.sec_cut == ep.start and ep.left == "empty"
-        if chosen is not None and crowded and b_cut == b and rejected_rise:
+        if chosen is not None and unseen_step_on:
             # the next cow's step-on was not seen (it coincided with this cow's front legs
             # leaving), so the right end may hold the "1+1" stage; only a leader, whose
             # left end is her own hind-on, can still be weighed: on her first stretch
-            if leader:
+            if leader or chosen.start == hind_on:
                 last = chosen.core_start + max(1, self.cost.min_len - 2 * self._guard)
                 if last < chosen.core_end:
                     chosen = self._recore(ep, replace(chosen, core_end=last))
-                reason += ("; next cow's step-on not seen: leader kept on the leftmost "
-                           "min_alone_s-long stretch")
+                reason += ("; next cow's step-on not seen: kept on the leftmost "
+                           "min_alone_s-long stretch after her own hind-on")
             else:
                 chosen, reason = None, (reason + "; but the next cow's step-on was not seen "
                                         "and the previous cow's overlap may precede: both "
@@ -811,6 +818,44 @@ class Segmenter:
             samples_kg=samples, rate_hz=float(self.params.rate_hz))
         self._published += 1
         return c, b_cut
+
+    def _after_hind_on(self, ep: _Episode, mine: list[Subsection], hind_on: int, a: int, b: int,
+                       ref: float, reason: str) -> tuple[Subsection | None, str]:
+        """Her "2" stage when only its left end, her own hind-on rise, was seen.
+
+        In sequences "2" - "1" - "1+1" (§5.2 cases 3 and 4) the "1" stage can be almost
+        zero (Fig. 5.15): her front legs leave as the next cow's come on, the load hardly
+        changes, no transient marks the end of her "2" and the subsection from her hind-on
+        runs on into "1+1" and past the next read.  Its left end is sure (a rise of a pair
+        of legs into a plateau at her reference weight is her hind-on: the previous cow's
+        overlap "1+2" weighs far more), so the stretch that starts there is judged without
+        its right end: the core from the hind-on (not before her read) must last
+        ``min_alone_s`` before the next cow's read and weigh like her.  The caller keeps
+        only its leftmost ``min_alone_s``-long part.
+        """
+        p = self.params
+        sub = next((s for s in mine if s.start == hind_on and s.left == "peak"), None)
+        if sub is None:
+            return None, reason
+        first = max(sub.core_start, a + self._guard)
+        end = min(sub.core_end, b - self._guard)
+        if end - first < self.cost.min_len:
+            return None, reason
+        trial = self._recore(ep, replace(sub, core_start=first, core_end=end))
+        if not abs(trial.mean_kg - ref) <= p.weight_tol_rel * ref:
+            return None, reason
+        # Nothing marks where "2" ends, so ask the load itself: over the min_alone_s from the
+        # hind-on, the two halves must weigh alike (a "1+1" stage starting inside it moves
+        # the second half; gait swings average out over each half).
+        half = self.cost.min_len // 2
+        f = np.array(self._f[first - self._base : first + 2 * half - self._base]) - ep.zero_kg
+        h0, h1 = f[:half][np.isfinite(f[:half])], f[half:][np.isfinite(f[half:])]
+        if not (h0.size and h1.size
+                and abs(h0.mean() - h1.mean()) <= p.plateau_tol_rel * ref):
+            return None, reason + "; the load moves within min_alone_s of her hind-on"
+        return trial, (f"subsection from her hind-on, {(end - first) / p.rate_hz:.2f} s before "
+                       f"the next read, matches reference {ref:.0f} kg within "
+                       f"{p.weight_tol_rel:.0%}")
 
     def _clip_core(self, ep: _Episode, sub: Subsection, first: int) -> Subsection:
         """``sub`` with its core starting no earlier than ``first`` (mean and std redone)."""
