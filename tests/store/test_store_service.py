@@ -23,6 +23,7 @@ from services.simtools import reference_herd
 from services.store import service as store_service
 from services.store.commands import import_weighings
 from services.store.db import Database
+from services.store.pg import TempPostgres
 from services.store.reports import cow_report, history_message
 from shared import bus
 from shared import messages as m
@@ -148,9 +149,19 @@ def test_kill_9_loses_at_most_about_a_second(system, capsys):
     assert not report.truncated and again == got
 
 
-def test_queries_history_herd_and_unknown_tag(tmp_path, hub_endpoint):
+@pytest.fixture(params=["sqlite", "postgresql"])
+def database(request, tmp_path):
+    """``store.database`` for the store: a SQLite file or a fresh PostgreSQL database."""
+    if request.param == "sqlite":
+        yield str(tmp_path / "data" / "walkweigh.sqlite")
+        return
+    with TempPostgres() as pg:
+        yield pg.fresh_database("store")
+
+
+def test_queries_history_herd_and_unknown_tag(tmp_path, hub_endpoint, database):
     data = tmp_path / "data"
-    db = Database(data / "walkweigh.sqlite")
+    db = Database(database)
     import_weighings(db, "/work/shared/data/kfino/spring1.csv", "IDE", "Poids", "Day")
     db.set_reference("982000000000002", 655.0)
     ewe = "250016286863027"
@@ -158,7 +169,8 @@ def test_queries_history_herd_and_unknown_tag(tmp_path, hub_endpoint):
     db.close()
     hub = bus.open_session(BusSettings(mode="router", listen=(hub_endpoint,), connect=()))
     store_session = bus.open_session(BusSettings(connect=(hub_endpoint,)))
-    settings = Settings(bus=BusSettings(connect=(hub_endpoint,)), store=StoreSettings(data_dir=str(data)))
+    settings = Settings(bus=BusSettings(connect=(hub_endpoint,)),
+                        store=StoreSettings(data_dir=str(data), database=database))
     stop = threading.Event()
     thread = threading.Thread(target=store_service.main, args=(store_session, settings, stop))
     thread.start()
@@ -179,14 +191,20 @@ def test_queries_history_herd_and_unknown_tag(tmp_path, hub_endpoint):
         pub = bus.Publisher(hub, WEIGHTS)
         pub.put(m.Weight(seq=pub.next_seq(), t_ns=time.time_ns(), scale=SCALE, crossing_index=0,
                          tag=ewe, weight_kg=70.0, uncertainty_kg=1.0, status="ok", method="mean"))
-        _wait(lambda: bus.query(hub, KEYS["cow_history"].expr(FARM, tag=ewe), m.CowHistory, 2.0).passes
-              == 204, 30, "the new weighing in the history")
+        def updated():
+            h = bus.query(hub, KEYS["cow_history"].expr(FARM, tag=ewe), m.CowHistory, 2.0)
+            return h is not None and h.passes == 204 and h.days[-1].weight_kg == 70.0
+
+        _wait(updated, 30, "the new weighing in the history")
         pub.undeclare()
     finally:
         stop.set()
         thread.join(30)
         store_session.close()
         hub.close()
+    db = Database(database)
+    assert [w.weight_kg for w in db.weighings(source="live")] == [70.0]
+    db.close()
 
 
 def _sim_truth(seed: int, cows: int) -> int:
