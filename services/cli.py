@@ -178,6 +178,7 @@ _COMMAND_MODULES = (
     "services.acquire.commands",
     "services.estimate.commands",
     "services.store.commands",
+    "services.evaluation",
     "services.view",
 )
 

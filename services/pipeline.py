@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.estimate.weigh import resolve_method, weigh
+from services.estimate.weigh import resolve_method, use_models, weigh
 from services.segment.crossings import Crossing
 from services.segment.stream import SegmentStream
 from shared import messages as m
@@ -239,6 +239,7 @@ def process_events(events: Iterable[RawEvent], settings: Settings,
                    reference_weight: Callable[[str], float | None]) -> Iterator[ProcessedCrossing]:
     """Segment and weigh a time-ordered stream of raw events (the offline pipeline)."""
     method = resolve_method(settings.estimate.method)
+    use_models(settings.estimate.models_dir)
     s = settings.segment
     stream = SegmentStream(s.min_alone_s, s.long_crossing_s, reference_weight)
 

@@ -163,9 +163,12 @@ class EstimateSettings:
     ----------
     method : str
         Estimator name; ``default`` picks the one chosen by measurement.
+    models_dir : str
+        Folder of trained model files (``walkweigh train --out``); empty: the shipped ones.
     """
 
     method: str = "default"
+    models_dir: str = ""
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from services.estimate.weigh import resolve_method, weigh
+from services.estimate.weigh import resolve_method, use_models, weigh
 from shared import bus
 from shared import messages as m
 from shared.config import Settings
@@ -38,6 +38,7 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
     """Weigh every crossing until ``stop`` is set."""
     b = settings.bus
     method = resolve_method(settings.estimate.method)
+    use_models(settings.estimate.models_dir)
     health = Health(session, settings, "estimate")
     pub = bus.Publisher(session, KEYS["weights"].expr(b.farm, b.scale))
     inbox: queue.Queue[m.Crossing] = queue.Queue(maxsize=10_000)

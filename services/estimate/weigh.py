@@ -6,9 +6,43 @@ same weight for the same crossing.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
+from services.estimate import fuzzy, mlp
 from services.estimate.core import DEFAULT_METHOD, ESTIMATORS, WeightEstimate, estimate
+
+
+_SHIPPED_MLP = mlp.DEFAULT_MODEL_PATH
+_SHIPPED_FUZZY = fuzzy.TRAINED_DATABASE_PATH
+
+
+def use_models(models_dir: str) -> None:
+    """Weigh with the model files of a folder (``walkweigh train --out``); ``""``: the shipped ones.
+
+    Called once at start-up from the settings (``estimate.models_dir``), by the service and by
+    ``process`` alike.
+
+    Raises
+    ------
+    ValueError
+        The folder has neither ``mlp_default.json`` nor ``fuzzy_trained.json``.
+    """
+    mlp_file, fuzzy_file = _SHIPPED_MLP, _SHIPPED_FUZZY
+    if models_dir:
+        folder = Path(models_dir)
+        mlp_file, fuzzy_file = folder / "mlp_default.json", folder / "fuzzy_trained.json"
+        if not mlp_file.is_file() and not fuzzy_file.is_file():
+            raise ValueError(f"{folder} holds no trained model (mlp_default.json, fuzzy_trained.json)")
+        mlp_file = mlp_file if mlp_file.is_file() else _SHIPPED_MLP
+        fuzzy_file = fuzzy_file if fuzzy_file.is_file() else _SHIPPED_FUZZY
+    if mlp.DEFAULT_MODEL_PATH != mlp_file:
+        mlp.DEFAULT_MODEL_PATH = mlp_file
+        mlp._default_model.cache_clear()
+    if fuzzy.TRAINED_DATABASE_PATH != fuzzy_file:
+        fuzzy.TRAINED_DATABASE_PATH = fuzzy_file
+        fuzzy._trained_db.cache_clear()
 
 
 def resolve_method(name: str) -> str:

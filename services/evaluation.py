@@ -1,0 +1,248 @@
+"""``walkweigh evaluate`` (the thesis §7.5 protocol on held-out simulated milkings) and
+``walkweigh train`` (the fuzzy database and the MLP from recordings with static weights).
+
+Like the offline pipeline, this composes the segment and estimate cores: raw force to weight,
+segmentation included, so the figures are those of the product, not of an estimator alone.
+
+Protocol (thesis §7.5): 54 cows in 9 groups of 6; each group leaves the parlour three times
+(crowded, as cows do); every crossing is weighed by every method; per group the maximal (MPE)
+and average (APE) absolute percentage error over the weighed crossings, as in Tables 7.3/7.4.
+Besides: how many crossings that can be weighed (alone with four legs >= ``min_alone_s``) got
+a weight, and whether any that cannot got one; single vs crowded and fast vs slow splits.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from services.acquire.simulator import CowTruth, SimParams, make_herd, simulate_session
+from services.acquire.sources import Samples, TagEvent, session_events
+from services.estimate.core import DEFAULT_METHOD, ESTIMATORS
+from services.estimate.weigh import weigh
+from services.segment.crossings import Crossing
+from services.segment.stream import SegmentStream
+from shared.config import Settings
+
+#: Speed from which a crossing counts as fast, m/s (the thesis's 1.32 s crossing of Fig. 4.8).
+FAST_M_S = 0.7
+#: Relative spread of the reference weights (weights "known from earlier days").
+REFERENCE_SPREAD = 0.02
+#: Physics of a second, differently tuned simulator: noisier cells, softer platform, other
+#: gait shares; the judge of an algorithm that only fits the default physics.
+ALT_PHYSICS = dict(noise_kg=3.0, ringing_hz=9.0, ringing_damping=0.15, heel_strike_frac=0.4,
+                   front_share=0.5, leg_spacing_m=1.5, drift_kg_per_h=20.0, zero_offset_kg=15.0)
+
+
+@dataclass
+class _Row:
+    group: int
+    tag: str
+    true_kg: float
+    crowded: bool
+    fast: bool
+    weighable: bool
+    never_alone: bool
+    estimates: dict[str, float | None] = field(default_factory=dict)
+
+
+def _segment(sess, refs: Mapping[str, float], settings: Settings) -> list[Crossing]:
+    s = settings.segment
+    stream = SegmentStream(s.min_alone_s, s.long_crossing_s, refs.get)
+    out: list[Crossing] = []
+    for ev in session_events(sess, 20):
+        if isinstance(ev, Samples):
+            out += stream.samples(ev.t_ns, ev.force_kg, ev.rate_hz)
+        elif isinstance(ev, TagEvent):
+            out += stream.tag(ev.t_ns, ev.tag)
+    return out + stream.flush()
+
+
+def _weighable(c: CowTruth, min_alone_s: float) -> bool:
+    return any(b - a >= min_alone_s for a, b in c.alone_full_s)
+
+
+def run_protocol(seed: int, methods: Sequence[str], settings: Settings, params: SimParams,
+                 groups: int = 9, cows_per_group: int = 6, repeats: int = 3) -> dict[str, object]:
+    """Simulate the §7.5 protocol and weigh every crossing with every method.
+
+    Returns
+    -------
+    dict
+        ``rows`` (one per cow and pass), ``untagged`` (weights with no tag), ``wrong_cow``
+        (weights given to a tag that was not on the platform then) per method.
+    """
+    herd = make_herd(seed, groups * cows_per_group)
+    rng = np.random.default_rng([seed, 11])
+    refs = {tag: kg * (1 + REFERENCE_SPREAD * rng.standard_normal()) for tag, kg in herd}
+    rows: list[_Row] = []
+    untagged = dict.fromkeys(methods, 0)
+    for g in range(groups):
+        group = herd[g * cows_per_group:(g + 1) * cows_per_group]
+        for rep in range(repeats):
+            sess = simulate_session(seed * 1000 + g * 10 + rep, n_cows=cows_per_group,
+                                    params=params, herd=group)
+            by_tag = {}
+            for cow in sess.cows:
+                row = _Row(g + 1, cow.tag, cow.weight_kg, cow.sequence is not None or cow.kind == "crowded",
+                           cow.speed_m_s >= FAST_M_S, _weighable(cow, settings.segment.min_alone_s),
+                           not cow.alone_full_s)
+                rows.append(row)
+                by_tag.setdefault(cow.tag, row)
+            for c in _segment(sess, refs, settings):
+                row = by_tag.get(c.tag) if c.tag else None
+                for method in methods:
+                    est = weigh(np.asarray(c.samples_kg), c.rate_hz, c.status, method)
+                    if est.weight_kg is None:
+                        continue
+                    if row is None:
+                        untagged[method] += 1
+                    elif method not in row.estimates or row.estimates[method] is None:
+                        row.estimates[method] = est.weight_kg
+    return {"rows": rows, "untagged": untagged}
+
+
+def _errors(rows: list[_Row], method: str) -> np.ndarray:
+    return np.array([abs(r.estimates[method] / r.true_kg - 1) * 100 for r in rows
+                     if r.estimates.get(method) is not None])
+
+
+def _mpe_ape(err: np.ndarray) -> tuple[float, float]:
+    return (float(err.max()), float(err.mean())) if len(err) else (float("nan"), float("nan"))
+
+
+def score(result: dict[str, object], method: str, groups: int) -> dict[str, object]:
+    """Per-group MPE/APE and the coverage figures of one method."""
+    rows: list[_Row] = result["rows"]  # type: ignore[assignment]
+    per_group = [_mpe_ape(_errors([r for r in rows if r.group == g], method)) for g in range(1, groups + 1)]
+    weighable = [r for r in rows if r.weighable]
+    splits = {
+        name: _mpe_ape(_errors([r for r in rows if pick(r)], method))
+        for name, pick in (("single", lambda r: not r.crowded), ("crowded", lambda r: r.crowded),
+                           ("slow", lambda r: not r.fast), ("fast", lambda r: r.fast))
+    }
+    allerr = _errors(rows, method)
+    return {
+        "method": method,
+        "groups": per_group,
+        "all": _mpe_ape(allerr),
+        "splits": splits,
+        "weighed_of_weighable": (sum(r.estimates.get(method) is not None for r in weighable), len(weighable)),
+        "weighed_of_short": (sum(r.estimates.get(method) is not None for r in rows
+                                 if not r.weighable and not r.never_alone),
+                             sum(not r.weighable and not r.never_alone for r in rows)),
+        "weighed_of_never_alone": (sum(r.estimates.get(method) is not None for r in rows if r.never_alone),
+                                   sum(r.never_alone for r in rows)),
+        "untagged_weights": result["untagged"][method],  # type: ignore[index]
+        "passes": len(rows),
+    }
+
+
+def format_table(s: dict[str, object]) -> str:
+    """One method's figures in the form of thesis Tables 7.3/7.4."""
+    groups = s["groups"]
+    head = "Group    " + "".join(f"{g:>6}" for g in range(1, len(groups) + 1)) + "   Mean"
+    mpe = [g[0] for g in groups]
+    ape = [g[1] for g in groups]
+
+    def line(name: str, vals: list[float]) -> str:
+        return f"{name:<9}" + "".join(f"{v:6.2f}" for v in vals) + f"{np.nanmean(vals):7.2f}"
+
+    w, n = s["weighed_of_weighable"]
+    sw, sn = s["weighed_of_short"]
+    uw, un = s["weighed_of_never_alone"]
+    sp = s["splits"]
+    split = "  ".join(f"{k} {v[0]:.2f}/{v[1]:.2f}" for k, v in sp.items())
+    return "\n".join([
+        f"method {s['method']}: MPE/APE all {s['all'][0]:.2f} / {s['all'][1]:.3f} %",
+        head, line("MPE [%]", mpe), line("APE [%]", ape),
+        f"weighed {w}/{n} weighable passes ({100 * w / max(n, 1):.1f} %), "
+        f"{sw}/{sn} passes alone for less than that, {uw}/{un} passes never alone got a weight "
+        f"(must be 0), {s['untagged_weights']} weights without a tag",
+        f"MPE/APE [%]: {split}",
+    ])
+
+
+def _cmd_evaluate(args: argparse.Namespace, environ: Mapping[str, str]) -> int:
+    settings = Settings()
+    methods = sorted(ESTIMATORS) if args.methods == "all" else args.methods.split(",")
+    unknown = [m for m in methods if m not in ESTIMATORS]
+    if unknown:
+        print(f"walkweigh evaluate: unknown method(s) {', '.join(unknown)}; "
+              f"known: {', '.join(sorted(ESTIMATORS))}", file=sys.stderr)
+        return 2
+    params = SimParams(rate_hz=args.rate, **(ALT_PHYSICS if args.physics == "alt" else {}))
+    result = run_protocol(args.seed, methods, settings, params, args.groups)
+    scores = [score(result, m, args.groups) for m in methods]
+    if args.json:
+        print(json.dumps(scores))
+        return 0
+    print(f"thesis §7.5 protocol: {args.groups} groups of 6 cows x 3 passes, seed {args.seed}, "
+          f"{args.rate:g} Hz, {args.physics} physics; default method {DEFAULT_METHOD}\n")
+    for s in sorted(scores, key=lambda s: s["all"][1]):
+        print(format_table(s) + "\n")
+    return 0
+
+
+def _read_static(path: str) -> dict[str, float]:
+    from services.store.db import read_herd_csv
+
+    refs, problems = read_herd_csv(path)
+    for p in problems:
+        print(f"{path}: {p}", file=sys.stderr)
+    return refs
+
+
+def _cmd_train(args: argparse.Namespace, environ: Mapping[str, str]) -> int:
+    from services.estimate.training import train_models
+    from services.pipeline import process_events, raw_events
+
+    static = _read_static(args.static)
+    settings = Settings()
+    settings = dataclasses.replace(settings, estimate=dataclasses.replace(settings.estimate, method="mean"))
+    crossings, weights = [], []
+    for rec in args.recordings:
+        for r in process_events(raw_events(rec), settings, static.get):
+            c = r.crossing
+            if c.status == "ok" and c.tag in static and len(c.samples_kg):
+                crossings.append((np.asarray(c.samples_kg), c.rate_hz))
+                weights.append(static[c.tag])
+    if len(crossings) < 3:
+        print(f"walkweigh train: only {len(crossings)} usable crossings of cows in {args.static}",
+              file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = train_models(crossings, weights, out_dir=out, mlp_algorithm=args.algorithm,
+                         source=", ".join(args.recordings))
+    print(f"trained on {len(crossings)} crossings: " + ", ".join(f"{k} -> {v}" for k, v in files.items()))
+    print(f"use them with --cfg estimate.models_dir={out}")
+    return 0
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    """Add ``evaluate`` and ``train``."""
+    p = sub.add_parser("evaluate", help="the thesis §7.5 protocol on held-out simulated milkings",
+                       description=__doc__.split("\n\n")[2])
+    p.add_argument("--seed", type=int, default=1000, help="held-out seed (development uses < 100)")
+    p.add_argument("--groups", type=int, default=9)
+    p.add_argument("--rate", type=float, default=100.0, help="sample rate, Hz")
+    p.add_argument("--physics", choices=["default", "alt"], default="default",
+                   help="alt: a differently tuned simulator (noise, platform, gait)")
+    p.add_argument("--methods", default="all", help="comma-separated, or all")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("train", help="fit the fuzzy database and the MLP from recordings + static weights")
+    p.add_argument("recordings", nargs="+", help="MCAP recordings")
+    p.add_argument("--static", required=True, help="CSV tag,reference_weight_kg of statically weighed cows")
+    p.add_argument("--out", default="walkweigh-data/models", help="folder for the model files")
+    p.add_argument("--algorithm", choices=["lm-br", "scg"], default="lm-br", help="MLP training")
+    p.set_defaults(func=_cmd_train)

@@ -1,0 +1,65 @@
+"""walkweigh evaluate (thesis §7.5 protocol) and walkweigh train, through the real command line."""
+
+import json
+
+from services.cli import main
+
+
+def test_evaluate_prints_thesis_tables_and_scores_the_default(capsys):
+    assert main(["evaluate", "--groups", "2", "--methods", "cycles,mean", "--seed", "1001"]) == 0
+    out = capsys.readouterr().out
+    assert "thesis §7.5 protocol: 2 groups of 6 cows x 3 passes" in out
+    assert out.count("\nMPE [%]") == 2 and out.count("\nAPE [%]") == 2
+    assert "single" in out and "crowded" in out and "fast" in out and "slow" in out
+    assert main(["evaluate", "--groups", "2", "--methods", "cycles", "--seed", "1001", "--json"]) == 0
+    (s,) = json.loads(capsys.readouterr().out)
+    assert s["passes"] == 36
+    weighed, weighable = s["weighed_of_weighable"]
+    assert weighable > 0 and weighed / weighable > 0.8
+    assert s["weighed_of_never_alone"][0] == 0, "a cow never alone on the platform got a weight"
+    mpe, ape = s["all"]
+    assert ape < 1.0 and mpe < 10.0
+
+
+def test_evaluate_rejects_unknown_methods(capsys):
+    assert main(["evaluate", "--methods", "cycles,bogus"]) == 2
+    assert "unknown method(s) bogus" in capsys.readouterr().err
+
+
+def test_train_from_recordings_and_static_weights_then_weigh_with_the_models(tmp_path, capsys):
+    sim = tmp_path / "sim"
+    assert main(["sim", "--seed", "31", "--cows", "12", "--groups", "2", "--out", str(sim)]) == 0
+    rec = tmp_path / "rec.mcap"
+    assert main(["import-csv", "--samples", str(sim / "samples.csv"), "--rfid", str(sim / "rfid.csv"),
+                 "--out", str(rec)]) == 0
+    truth = json.loads((sim / "truth.json").read_text())
+    static = tmp_path / "static.csv"
+    static.write_text("tag,reference_weight_kg\n" + "".join(f"{c['tag']},{c['weight_kg']:.1f}\n" for c in truth))
+    models = tmp_path / "models"
+    assert main(["train", str(rec), "--static", str(static), "--out", str(models)]) == 0
+    assert (models / "mlp_default.json").is_file() and (models / "fuzzy_trained.json").is_file()
+    out = tmp_path / "w.jsonl"
+    assert main(["process", str(rec), "--herd", str(sim / "herd.csv"), "--method", "mlp",
+                 "--cfg", f"estimate.models_dir={models}", "--out", str(out)]) == 0
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    true_kg = {c["tag"]: c["weight_kg"] for c in truth}
+    weighed = [r for r in rows if r["weight_kg"] is not None and r["tag"] in true_kg]
+    # A cow that stood still is averaged plainly (thesis §7.3); every other weight is the MLP's.
+    assert weighed and all(r["method"] in ("mlp", "mean") for r in weighed)
+    assert sum(r["method"] == "mlp" for r in weighed) > len(weighed) / 2
+    errors = sorted(abs(r["weight_kg"] / true_kg[r["tag"]] - 1) for r in weighed)
+    assert errors[len(errors) // 2] < 0.03
+    shipped = tmp_path / "shipped.jsonl"
+    assert main(["process", str(rec), "--herd", str(sim / "herd.csv"), "--method", "mlp", "--out", str(shipped)]) == 0
+    assert shipped.read_text() != out.read_text(), "the trained models were not used"
+
+
+def test_train_with_no_known_cow_is_a_clear_error(tmp_path, capsys):
+    sim = tmp_path / "sim"
+    main(["sim", "--seed", "32", "--cows", "4", "--out", str(sim)])
+    rec = tmp_path / "rec.mcap"
+    main(["import-csv", "--samples", str(sim / "samples.csv"), "--rfid", str(sim / "rfid.csv"), "--out", str(rec)])
+    static = tmp_path / "static.csv"
+    static.write_text("tag,reference_weight_kg\n999000000000001,600\n")
+    assert main(["train", str(rec), "--static", str(static), "--out", str(tmp_path / "m")]) == 2
+    assert "usable crossings" in capsys.readouterr().err
