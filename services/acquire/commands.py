@@ -1,5 +1,6 @@
 """acquire's bench commands: ``walkweigh emulate`` (a scale and reader without hardware) and
-``walkweigh calibrate zero|span`` (a raw-counts input)."""
+``walkweigh calibrate zero|span`` (a raw-counts input).
+"""
 
 from __future__ import annotations
 
