@@ -398,3 +398,37 @@ def test_mismatched_arrays_raise():
     seg = Segmenter(SegmenterParams())
     with pytest.raises(ValueError):
         seg.add_samples(np.zeros(3, np.int64), np.zeros(2))
+
+
+def test_unmarked_end_of_alone_stage_is_weighed_from_her_hind_on():
+    # B's front legs come on just as A's leave (§5.2 case 3 with "1" of zero length,
+    # Fig. 5.15) and B's front pair weighs like A's: "2" runs on into "1+1" with no
+    # transient and no net rise, so only A's hind-on bounds her alone stage.
+    v = 0.35
+    sc = Scene(30, seed=21)
+    sc.walk("A", 620.0, 2.0, v, read_after_s=0.8)
+    t_b = 2.0 + PLATFORM_M / v  # A's front hooves leave the platform
+    sc.walk("B", 620.0, t_b, v, read_after_s=2.0)  # same weight: "1+1" = A's hind + A's front
+    out, _ = run(sc)
+    assert [c.tag for c in out] == ["A", "B"]
+    a = out[0]
+    assert a.status == "ok" and a.crowded, a.reason
+    assert "hind-on" in a.reason
+    assert inside(a, sc.alone(0)), (a.start, a.end)
+    assert abs(a.samples_kg.mean() - 620.0) < 0.02 * 620.0
+    # the kept stretch is the leftmost part of her alone stage, min_alone_s long less guards
+    first = int(np.argmax(sc.alone(0)))
+    assert a.start - first < 0.6 * sc.rate
+    assert (a.end - a.start) / sc.rate == pytest.approx(0.8, abs=0.02)
+
+
+def test_alone_stage_shorter_than_min_alone_is_not_weighed_from_her_hind_on():
+    # as above, but B's front legs come on 0.5 s after A's hind legs: A is alone with four
+    # legs for 0.5 s only, then "2+1", and the step-on of B is a rise that must cut her
+    v = 0.35
+    sc = Scene(30, seed=22)
+    sc.walk("A", 620.0, 2.0, v, read_after_s=0.8)
+    sc.walk("B", 620.0, 2.0 + SPACING_M / v + 0.5, v, read_after_s=2.0)
+    out, _ = run(sc)
+    assert out[0].tag == "A"
+    assert out[0].status == "unweighable" or inside(out[0], sc.alone(0)), out[0].reason
