@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import logging
 import queue
+import sys
 import threading
 import time
 from collections import deque
@@ -45,8 +46,9 @@ log = logging.getLogger("walkweigh.store")
 
 #: Newest recordings read at start to recognise messages recorded before a restart.
 SEED_FILES = 3
-#: Message identities remembered for de-duplication (about a day of raw batches).
-SEEN_LIMIT = 500_000
+#: Message identities remembered for de-duplication: more than the publishers' caches can send
+#: again (``shared.bus.DEFAULT_CACHE`` per key), about 15 MB.
+SEEN_LIMIT = 100_000
 
 
 def recordings_dir(settings: Settings) -> Path:
@@ -74,6 +76,7 @@ class _Seen:
         """Remember ``ident``; False if it was already known."""
         if ident in self._set:
             return False
+        ident = (sys.intern(ident[0]), ident[1], ident[2])  # one topic string, not one per message
         self._set.add(ident)
         self._order.append(ident)
         if len(self._order) > self._limit:
