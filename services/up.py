@@ -3,9 +3,11 @@
 The hub is a router-mode Zenoh session opened in this process (peers do not relay for each
 other). The services are started as ``python -m services.<name>``, downstream first, and
 acquire only once the others report healthy, so nothing published is missed. A service that
-dies is reported and restarted with backoff. On Ctrl-C, SIGTERM or ``--duration`` the system
-stops upstream first — acquire, then segment (which closes its open crossing), estimate and
-store — each given time to drain what it holds.
+dies is reported and restarted with backoff; a restarted acquire continues the simulated or
+replayed session where its clock is now (``services.acquire.service.Timeline``), so what is
+lost is the samples of the time it was down, and no cow is weighed twice. On Ctrl-C, SIGTERM
+or ``--duration`` the system stops upstream first — acquire, then segment (which closes its
+open crossing), estimate and store — each given time to drain what it holds.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import argparse
 import dataclasses
 import json
 import logging
+import os
 import signal
 import subprocess
 import sys
@@ -126,6 +129,11 @@ def up(args: argparse.Namespace, environ: Mapping[str, str]) -> int:
     env = dict(environ)
     env["PYTHONUNBUFFERED"] = "1"
     children = {name: _Child(name, _child_argv(name, args, settings, args.hub)) for name in ORDER}
+    # A restarted acquire continues the simulated (or replayed) session on the first run's clock
+    # instead of starting it again: the cows of the down time are lost, none is weighed twice.
+    timeline = Path(settings.store.data_dir) / f".acquire-timeline-{os.getpid()}.json"
+    timeline.unlink(missing_ok=True)
+    children["acquire"].argv += ["--timeline", str(timeline)]
     healthy: set[str] = set()
     out_lock = threading.Lock()
     weights = 0
@@ -185,6 +193,7 @@ def up(args: argparse.Namespace, environ: Mapping[str, str]) -> int:
                     viewer.kill()
             for s in subs:
                 s.undeclare()
+            timeline.unlink(missing_ok=True)
     log.info("stopped after %.1f s, %d weights", time.monotonic() - t_start, weights)
     return 0
 

@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import logging
 import math
+import os
 import threading
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -28,12 +33,16 @@ log = logging.getLogger("walkweigh.acquire")
 
 
 def events_for(settings: Settings, stop: threading.Event | None = None, health: Health | None = None,
-               config_path: str | None = None) -> Iterable[sources.Event_]:
-    """The configured source's events (the simulator and replays unpaced; hardware live)."""
+               config_path: str | None = None, sim_t0_ns: int | None = None) -> Iterable[sources.Event_]:
+    """The configured source's events (the simulator and replays unpaced; hardware live).
+
+    ``sim_t0_ns`` is the simulated scale's time origin (epoch ns; default: now).
+    """
     a = settings.acquire
     if a.source == "sim":
-        return sources.simulated(a.sim_seed, a.sim_cows, a.sim_groups, a.sim_rate_hz,
-                                 time.time_ns(), a.batch_samples)
+        t0 = time.time_ns() if sim_t0_ns is None else int(sim_t0_ns)
+        return sources.simulated(a.sim_seed, a.sim_cows, a.sim_groups, a.sim_rate_hz, t0,
+                                 a.batch_samples)
     if a.source == "replay":
         if not a.replay_file:
             raise ValueError("acquire.source = replay needs acquire.replay_file")
@@ -65,6 +74,16 @@ class AcquirePublisher:
         self._health = health
         self._index = 0
         self._last_ns = -1
+
+    def skip(self, n: int) -> None:
+        """Account for ``n`` samples the source produced that were never published.
+
+        The running index moves on, so consumers see the gap (a restarted acquire that
+        continues a timeline, :class:`Timeline`).
+        """
+        if n < 0:
+            raise ValueError(f"cannot skip a negative number of samples ({n})")
+        self._index += n
 
     def wait_subscribers(self, timeout_s: float) -> bool:
         """Wait until the samples have a subscriber (so the first crossing is not lost)."""
@@ -105,22 +124,150 @@ class AcquirePublisher:
         self._health.count("samples_out", len(t_ns))
 
 
+@dataclass(frozen=True)
+class Timeline:
+    """Where a paced source (simulator, replay) stands in time, kept across restarts.
+
+    A paced source at ``speed`` is at source time ``source_origin_ns + (now - wall_origin_ns)
+    * speed``. A restarted acquire reads this from the file its first run wrote and skips what
+    is already past: like a real scale, whose cows do not wait while acquire is down, the
+    samples of the down time are lost (a counted gap in the sample index) and none is
+    published twice (a replay from the start would weigh every cow of the session again).
+
+    Attributes
+    ----------
+    wall_origin_ns : int
+        Epoch ns at which the first run published its first event.
+    source_origin_ns : int
+        Source time of that event, ns.
+    speed : float
+        Multiple of real time (finite, > 0).
+    """
+
+    wall_origin_ns: int
+    source_origin_ns: int
+    speed: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.speed) and self.speed > 0):
+            raise ValueError(f"a timeline needs a finite speed > 0, not {self.speed}")
+
+    def source_now_ns(self, wall_ns: int) -> int:
+        """Source time reached at epoch ``wall_ns``, ns."""
+        return self.source_origin_ns + int((wall_ns - self.wall_origin_ns) * self.speed)
+
+    @classmethod
+    def load(cls, path: str | Path) -> Timeline | None:
+        """The timeline in ``path``; None if there is none yet.
+
+        Raises
+        ------
+        ValueError
+            The file exists but is not a timeline.
+        """
+        try:
+            data = json.loads(Path(path).read_text())
+        except FileNotFoundError:
+            return None
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(f"{path}: not a timeline file ({exc})") from None
+        try:
+            return cls(int(data["wall_origin_ns"]), int(data["source_origin_ns"]), float(data["speed"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"{path}: not a timeline file ({exc!r})") from None
+
+    def save(self, path: str | Path) -> None:
+        """Write the timeline (atomically: a kill leaves the old file or the new one)."""
+        tmp = Path(f"{path}.tmp")
+        tmp.write_text(json.dumps(dataclasses.asdict(self)))
+        os.replace(tmp, path)
+
+
+def skip_past(events: Iterable[sources.Event_], until_ns: int,
+              on_skip: Callable[[int, int], None]) -> Iterator[sources.Event_]:
+    """Drop the samples and tag reads older than ``until_ns``; report ``on_skip(samples, tags)``.
+
+    A batch straddling ``until_ns`` keeps its samples from ``until_ns`` on.
+    """
+    n_samples = n_tags = 0
+    reported = False
+    for ev in events:
+        if not reported:
+            if isinstance(ev, sources.TagEvent):
+                if ev.t_ns < until_ns:
+                    n_tags += 1
+                    continue
+            else:
+                t = np.asarray(ev.t_ns, dtype=np.int64)
+                keep = t >= until_ns
+                if not keep.all():
+                    n_samples += int((~keep).sum())
+                    if not keep.any():
+                        continue
+                    ev = sources.Samples(t[keep], np.asarray(ev.force_kg)[keep], ev.rate_hz,
+                                         None if ev.flags is None else np.asarray(ev.flags)[keep])
+            reported = True
+            on_skip(n_samples, n_tags)
+        yield ev
+    if not reported:
+        on_skip(n_samples, n_tags)
+
+
 def main(session, settings: Settings, stop: threading.Event,
-         events: Iterable[sources.Event_] | None = None, config_path: str | None = None) -> int:
-    """Publish the configured source until it ends or ``stop`` is set; return an exit code."""
+         events: Iterable[sources.Event_] | None = None, config_path: str | None = None,
+         timeline_file: str | None = None) -> int:
+    """Publish the configured source until it ends or ``stop`` is set; return an exit code.
+
+    With ``timeline_file`` (``walkweigh up`` passes one) a paced source continues, after a
+    restart, where the first run's clock says it is now (:class:`Timeline`).
+    """
     health = Health(session, settings, "acquire")
     pub = AcquirePublisher(session, settings, health)
-    src = events if events is not None else events_for(settings, stop, health, config_path)
     # Hardware delivers in real time already: no pacing.
     speed = math.inf if settings.acquire.source == "serial" else settings.acquire.speed
     if not pub.wait_subscribers(5.0):
         log.warning("no subscriber to the samples yet: publishing anyway")
+    timeline = None
+    if timeline_file and events is None and settings.acquire.source != "serial" and math.isfinite(speed):
+        timeline = Timeline.load(timeline_file)
+    if events is not None:
+        src: Iterable[sources.Event_] = events
+    elif timeline is not None and settings.acquire.source == "sim":
+        src = events_for(settings, stop, health, config_path, sim_t0_ns=timeline.source_origin_ns)
+    else:
+        src = events_for(settings, stop, health, config_path)
+    if timeline is not None:
+        until = timeline.source_now_ns(time.time_ns())
+
+        def on_skip(n_samples: int, n_tags: int) -> None:
+            # The first run published the beginning of these; the rest, up to here, was lost
+            # while acquire was down (consumers see the gap in the index).
+            pub.skip(n_samples)
+            health.count("restarts_resumed")
+            log.warning("restarted: continuing the %s timeline at sample index %d (%d tag reads "
+                        "before it); what the previous run had not published up to there is lost",
+                        settings.acquire.source, n_samples, n_tags)
+
+        src = skip_past(src, until, on_skip)
+    elif timeline_file and events is None and settings.acquire.source != "serial" and math.isfinite(speed):
+        src = _record_origin(src, speed, timeline_file)
     health.set("ok", f"source {settings.acquire.source}, speed {speed:g}x")
     for ev in sources.paced(src, speed, stop):
         pub.publish(ev)
         health.tick()
     health.set("ok", "source finished" if not stop.is_set() else "stopped")
     return 0
+
+
+def _record_origin(events: Iterable[sources.Event_], speed: float,
+                   path: str) -> Iterator[sources.Event_]:
+    """Pass ``events`` on; write the timeline when the first one is released."""
+    first = True
+    for ev in events:
+        if first:
+            Timeline(time.time_ns(), sources.event_time_ns(ev), speed).save(path)
+            first = False
+        yield ev
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
@@ -137,6 +284,10 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--scale-format", help="frame format: line, ad, sma, toledo, rinstrum")
     g.add_argument("--rfid", dest="rfid_url", help="pyserial URL of the RFID reader")
     g.add_argument("--replay", dest="replay_file", help="MCAP recording to publish")
+    g.add_argument("--timeline", dest="timeline_file", metavar="FILE",
+                   help="simulator/replay clock kept across restarts: written by the first run, "
+                        "read by a restarted one, which continues where the clock is now "
+                        "(walkweigh up manages it)")
 
 
 def acquire_overrides(args: argparse.Namespace) -> dict[str, dict[str, object]]:
@@ -166,4 +317,5 @@ def run(args: argparse.Namespace, environ: Mapping[str, str]) -> int:
     setup_logging(settings.log_level, "acquire", args.log_json)
     stop = stop_on_signals()
     with open_session(settings.bus) as session:
-        return main(session, settings, stop, config_path=args.config or environ.get("WALKWEIGH_CONFIG"))
+        return main(session, settings, stop, config_path=args.config or environ.get("WALKWEIGH_CONFIG"),
+                    timeline_file=getattr(args, "timeline_file", None))
