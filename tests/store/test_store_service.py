@@ -250,15 +250,27 @@ def test_nothing_is_lost_while_the_store_is_down(system):
         finally:
             d.close()
 
-    _wait(lambda: weights and db_count() == len(weights), 60,
-          f"{len(weights)} weights in the database\n{system.log('store')}")
+    expected = list(range(0, indices[-1] + 1, 20))
+
+    def all_there():
+        # the recording is readable while written (complete chunks, flushed every second)
+        got = {b.first_index for b in _records(data, SAMPLES)}
+        return bool(weights) and db_count() == len(weights) and got >= set(expected)
+
+    try:
+        _wait(all_there, 90, "every batch in the recordings and every weight in the database")
+    finally:
+        got = {b.first_index for b in _records(data, SAMPLES)}
+        missing = sorted(set(expected) - got)
+        print(f"missing batches: {len(missing)} {missing[:5]}; weights seen {len(weights)}, "
+              f"stored {db_count()}; store counters in its log:\n{system.log('store')}")
     assert system.stop("store") == 0
     for s in subs:
         s.undeclare()
     recorded = _records(data, SAMPLES)
     counts = Counter(b.first_index for b in recorded)
     assert published_while_down > 20, "the outage must span part of the session"
-    assert sorted(counts) == sorted(set(indices)) == list(range(0, indices[-1] + 1, 20))
+    assert sorted(counts) == sorted(set(indices)) == expected
     assert max(counts.values()) == 1, "a batch recorded twice"
     assert sum(len(b.force_kg) for b in recorded) == n_samples
     d = con_db()
