@@ -86,8 +86,8 @@ class AcquirePublisher:
         self._index += n
 
     def wait_subscribers(self, timeout_s: float) -> bool:
-        """Wait until the samples have a subscriber (so the first crossing is not lost)."""
-        return self._samples.wait_matching(timeout_s)
+        """Wait until samples and tags have subscribers (so the first crossing is not lost)."""
+        return self._samples.wait_matching(timeout_s) and self._tags.wait_matching(timeout_s)
 
     def publish(self, ev: sources.Event_) -> None:
         """Publish one event."""
