@@ -118,6 +118,12 @@ class SegmenterParams:
         A timestamp step longer than this is a gap; ``None`` = 2.5 sample periods.
     trace_max_s : float
         The trace/transient queues keep at most this much history if nobody drains them, s.
+    next_read_margin_rel : float
+        A chosen interval must end this fraction of the cow's own step-on-to-read time
+        before the next cow's read (the next cow is on by then), in [0, 1].
+    plateau_split_rel : float
+        The two halves of a chosen interval must have means within this fraction of the
+        level (reference weight, else the interval mean), in (0, 1].
     search : str
         Where the transients are: ``"dft"`` (thesis Fig. 5.4, ``|X(1)|`` of a sliding DFT)
         or ``"meanshift"`` (two-window mean-shift change-point scan); the cost is the same.
@@ -143,6 +149,8 @@ class SegmenterParams:
     max_gap_s: float | None = None
     trace_max_s: float = 600.0
     search: str = "dft"
+    next_read_margin_rel: float = 0.5
+    plateau_split_rel: float = 0.05
 
     def __post_init__(self) -> None:
         def positive(name: str) -> None:
@@ -182,6 +190,12 @@ class SegmenterParams:
             v = getattr(self, name)
             if not 0 < v < 1:
                 raise ValueError(f"{name} must be in (0, 1), got {v!r}")
+        if not 0 <= self.next_read_margin_rel <= 1:
+            raise ValueError(
+                f"next_read_margin_rel must be in [0, 1], got {self.next_read_margin_rel!r}")
+        if not 0 < self.plateau_split_rel <= 1:
+            raise ValueError(
+                f"plateau_split_rel must be in (0, 1], got {self.plateau_split_rel!r}")
         if not 0 <= self.merge_rel < 1:
             raise ValueError(f"merge_rel must be in [0, 1), got {self.merge_rel!r}")
         if 2 * self.edge_guard_s >= self.min_alone_s:
@@ -349,6 +363,7 @@ class _Episode:
     sec_tag: str | None = None
     sec_source: str = "none"
     n_reads: int = 0
+    sec_read: int | None = None  # index of the section cow's own (first) tag read
 
 
 class Segmenter:
@@ -623,6 +638,7 @@ class Segmenter:
             ep.n_reads += 1
             if ep.n_reads == 1 and not ep.boundaries and ep.sec_tag is None:
                 ep.sec_tag, ep.sec_source = tag, "read"
+                ep.sec_read = max(self._index_at(t), ep.start)
             else:
                 ep.boundaries.append((max(self._index_at(t), ep.sec_start + 1), t, tag))
 
@@ -653,6 +669,7 @@ class Segmenter:
                     out.append(c)
                     ep.boundaries.pop(0)
                     ep.sec_start, ep.sec_t_ns, ep.sec_left = b, t_b, "tag"
+                    ep.sec_read = b
                     ep.sec_tag, ep.sec_source = tag, "read"
                     progressed = True
             elif ep.end is not None:
@@ -669,6 +686,7 @@ class Segmenter:
                     c, ep.sec_cut = self._close(ep, b, "timeout")
                     out.append(c)
                     ep.sec_start, ep.sec_t_ns, ep.sec_left = b, self._time(b), "timeout"
+                    ep.sec_read = None
                     progressed = True
             if not progressed:
                 break
@@ -790,6 +808,8 @@ class Segmenter:
             if first > chosen.core_start:
                 chosen = self._clip_core(ep, chosen, first)
                 reason += "; crowded: only the rightmost min_alone_s-long stretch kept"
+        if chosen is not None:
+            chosen, reason = self._verify(ep, chosen, a, b, right_kind, ref, reason)
         level = ref if ref is not None else (chosen.mean_kg if chosen is not None else None)
         if level is None and mine:
             level = max(s.mean_kg for s in mine)
@@ -856,6 +876,44 @@ class Segmenter:
         return trial, (f"subsection from her hind-on, {(end - first) / p.rate_hz:.2f} s before "
                        f"the next read, matches reference {ref:.0f} kg within "
                        f"{p.weight_tol_rel:.0%}")
+
+    def _verify(self, ep: _Episode, chosen: Subsection, a: int, b: int, right_kind: str,
+                ref: float | None, reason: str) -> tuple[Subsection | None, str]:
+        """Last checks of the interval to be published; ``None`` when it may hold another cow.
+
+        Every rule before this one picks a stretch from transients the detector saw; a
+        missed transient (a gradual step-off, a step-on hidden by a step-off) silently
+        moves a boundary into the next stage.  Two checks that need no transient:
+
+        - *Next cow's read.*  A tag is read when the ear passes the antenna near
+          mid-platform, so the next cow was already on the platform for a good part of her
+          own step-on-to-read time before her read.  This cow's step-on-to-read time
+          (known when her step-on was seen) measures it: the interval must end at least
+          ``next_read_margin_rel`` of it before the next read.
+        - *One plateau.*  The two halves of the interval must weigh alike: a level change
+          inside it (a stage boundary the detector merged) moves one half by a pair of
+          legs, more than ``plateau_split_rel`` of the level.
+        """
+        p = self.params
+        s, e = chosen.core_start, chosen.core_end
+        own = ep.sec_read
+        if right_kind == "tag" and own is not None and own > ep.sec_cut:
+            margin = int(p.next_read_margin_rel * (own - ep.sec_cut))
+            if e > b - margin:
+                return None, (reason + f"; but it ends {(b - e) / p.rate_hz:.2f} s before the "
+                              f"next cow's read, less than {p.next_read_margin_rel:g} x her own "
+                              f"step-on-to-read time ({(own - ep.sec_cut) / p.rate_hz:.2f} s): "
+                              "the next cow may be on, not weighed")
+        f = np.array(self._f[s - self._base : e - self._base]) - ep.zero_kg
+        half = f.size // 2
+        h0, h1 = f[:half], f[f.size - half:]
+        h0, h1 = h0[np.isfinite(h0)], h1[np.isfinite(h1)]
+        level = ref if ref is not None else chosen.mean_kg
+        if h0.size and h1.size and abs(h0.mean() - h1.mean()) > p.plateau_split_rel * level:
+            return None, (reason + f"; but its halves weigh {h0.mean():.0f} and "
+                          f"{h1.mean():.0f} kg (> {p.plateau_split_rel:.0%} apart): not one "
+                          "plateau, not weighed")
+        return chosen, reason
 
     def _clip_core(self, ep: _Episode, sub: Subsection, first: int) -> Subsection:
         """``sub`` with its core starting no earlier than ``first`` (mean and std redone)."""

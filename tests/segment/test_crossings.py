@@ -388,6 +388,7 @@ def test_whole_cow_cost_rules():
     {"rate_hz": 0.0}, {"min_alone_s": -1.0}, {"detector_window_s": 2.0},
     {"filter_window_s": 0.6}, {"weight_tol_rel": 1.5}, {"section_timeout_s": 4.0},
     {"edge_guard_s": 0.6}, {"rate_hz": 2.0}, {"search": "pelt"},
+    {"next_read_margin_rel": 1.5}, {"plateau_split_rel": 0.0},
 ])
 def test_invalid_params_raise(kw):
     with pytest.raises(ValueError):
@@ -432,3 +433,68 @@ def test_alone_stage_shorter_than_min_alone_is_not_weighed_from_her_hind_on():
     out, _ = run(sc)
     assert out[0].tag == "A"
     assert out[0].status == "unweighable" or inside(out[0], sc.alone(0)), out[0].reason
+
+
+def test_level_change_inside_a_plateau_is_not_weighed():
+    # a 7 % step in the middle of her alone stage: under the transient prominence and the
+    # merge threshold, so the detector sees one plateau; its mean would be 3.5 % off
+    sc = Scene(14, seed=31).walk("A", 620.0, 3.0, 0.4)
+    alone = sc.alone(0)
+    idx = np.flatnonzero(alone)
+    f = sc.force()
+    f[(idx[0] + idx[-1]) // 2:] *= 1.07
+    out, _ = run(sc, force=f)
+    assert len(out) == 1 and out[0].status == "unweighable", out[0].reason
+    assert "not one plateau" in out[0].reason and out[0].samples_kg.size == 0
+    # the halves check is what refuses it: without it, a contaminated weight is published
+    out, _ = run(sc, force=f, params=SegmenterParams(plateau_split_rel=1.0))
+    assert out[0].status == "ok"
+    assert abs(out[0].samples_kg.mean() - 620.0) > 0.02 * 620.0
+    # and an unbroken plateau still passes it
+    out, _ = run(sc)
+    assert out[0].status == "ok" and inside(out[0], alone), out[0].reason
+
+
+def test_interval_ending_close_to_the_next_read_is_not_weighed():
+    # B is read only 0.2 s after she steps on, while A took 2.4 s from step-on to read:
+    # A's stretch ends so close to B's read that B may already be on; refused, not guessed
+    v = 0.45
+    sc = Scene(20, seed=32)
+    sc.walk("A", 600.0, 2.0, v, read_after_s=2.4)
+    sc.walk("B", 640.0, 2.0 + (PLATFORM_M + 0.3) / v, v, read_after_s=0.2)
+    out, _ = run(sc)
+    assert out[0].tag == "A" and out[0].status == "unweighable", out[0].reason
+    assert "next cow's read" in out[0].reason
+    out, _ = run(sc, params=SegmenterParams(next_read_margin_rel=0.0))
+    assert out[0].status == "ok" and inside(out[0], sc.alone(0))
+
+
+@pytest.mark.parametrize("seed", [6, 14, 21, 35, 53, 57])
+def test_missed_step_off_in_a_crowd_gives_no_contaminated_weight(seed):
+    # development sessions of the simulator in which a slow cow's gradual step-off (or a
+    # step-on hidden by it) was missed and the crowded rightmost-min_alone_s rule used to
+    # weigh her on "1+1", 10-18 % off; now every weighed tagged crossing is within 3 %
+    from services.acquire import simulator as sim
+    s = sim.simulate_session(seed, n_cows=12)
+    rng = np.random.default_rng(10_000 + seed)  # the benchmark's reference weights
+    refs = {c.tag: c.weight_kg * (1 + rng.normal(0, 0.02)) for c in s.cows
+            if rng.random() >= 0.1}
+    seg = Segmenter(SegmenterParams(rate_hz=s.rate_hz), refs.get)
+    out = []
+    for x, tag in sorted(zip(s.tag_t_s, s.tag_ids, strict=True)):
+        out += seg.add_tag(s.t0_ns + int(round(x * 1e9)), tag)
+    out += seg.add_samples(s.t_ns, s.force_kg) + seg.flush()
+    true = {c.tag: c.weight_kg for c in s.cows}
+    weighed = [c for c in out if c.status in ("ok", "long") and c.tag in true]
+    assert len(weighed) >= 6
+    errs = [abs(c.samples_kg.mean() - true[c.tag]) / true[c.tag] for c in weighed]
+    assert max(errs) < 0.03, sorted(errs)[-3:]
+    # the same sessions with the new checks switched off show the contamination
+    seg = Segmenter(SegmenterParams(rate_hz=s.rate_hz, plateau_split_rel=1.0,
+                                    next_read_margin_rel=0.0), refs.get)
+    old = []
+    for x, tag in sorted(zip(s.tag_t_s, s.tag_ids, strict=True)):
+        old += seg.add_tag(s.t0_ns + int(round(x * 1e9)), tag)
+    old += seg.add_samples(s.t_ns, s.force_kg) + seg.flush()
+    assert max(abs(c.samples_kg.mean() - true[c.tag]) / true[c.tag] for c in old
+               if c.status in ("ok", "long") and c.tag in true) > 0.05
