@@ -41,7 +41,7 @@ def load(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", type=Path, default=Path("/work/shared/data/kfino"))
+    ap.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "data" / "kfino")
     ap.add_argument("--out", type=Path, default=Path("/tmp/walkweigh-history"))
     args = ap.parse_args()
     try:

@@ -18,3 +18,17 @@ def free_port() -> int:
 def hub_endpoint() -> str:
     """A loopback endpoint for a router of the test's own."""
     return f"tcp/127.0.0.1:{free_port()}"
+
+
+def shared_dir():
+    """The project's read-only ``shared/`` folder beside the repository (CI lays a copy there)."""
+    import pathlib
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    for candidate in (root.parent / "shared", pathlib.Path("/work/shared")):
+        if (candidate / "data" / "kfino").is_dir():
+            return candidate
+    raise FileNotFoundError(f"no shared/ folder beside {root} (the kfino passes live in shared/data/kfino)")
+
+
+KFINO = shared_dir() / "data" / "kfino"

@@ -18,7 +18,8 @@ from tests.store.test_store_service import WEIGHTS, _System, _wait
 
 cli = main
 
-KFINO = Path("/work/shared/data/kfino")
+from conftest import KFINO  # noqa: E402
+
 DAY = 86400
 #: Simulator and replay speed of the replay test (see the report on --max).
 SPEED = "20"

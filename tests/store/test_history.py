@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import KFINO  # noqa: E402
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -20,7 +21,6 @@ from services.store.history import (
     weight_loss_alerts,
 )
 
-KFINO = Path("/work/shared/data/kfino")
 DAY = 86400.0
 T0 = 1.7e9  # 2023-11-14, seconds since the epoch
 

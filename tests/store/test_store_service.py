@@ -16,6 +16,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
+from conftest import KFINO
 
 from services.acquire import sources
 from services.cli import main as cli
@@ -162,7 +163,7 @@ def database(request, tmp_path):
 def test_queries_history_herd_and_unknown_tag(tmp_path, hub_endpoint, database):
     data = tmp_path / "data"
     db = Database(database)
-    import_weighings(db, "/work/shared/data/kfino/spring1.csv", "IDE", "Poids", "Day")
+    import_weighings(db, str(KFINO / "spring1.csv"), "IDE", "Poids", "Day")
     db.set_reference("982000000000002", 655.0)
     ewe = "250016286863027"
     want = history_message(cow_report(db, ewe), 0)

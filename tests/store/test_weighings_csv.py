@@ -4,10 +4,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import KFINO  # noqa: E402
 
 from services.store.weighings_csv import MAX_REASONS, PassRecord, group_by_tag, read_weighings_csv
 
-KFINO = Path("/work/shared/data/kfino")
 KFINO_COLS = dict(tag_col="IDE", weight_col="Poids", time_col="Day")
 
 
