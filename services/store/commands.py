@@ -98,6 +98,14 @@ def _cmd_cows(args: argparse.Namespace, environ: Mapping[str, str]) -> int:
     if args.json:
         print(m.encode(history_message(r, time.time_ns())).decode())
         return 0
+    if args.plot:
+        from services.store.plot import plot_cow
+
+        try:
+            print(f"drew {plot_cow(r, args.plot)}", file=sys.stderr)
+        except ValueError as exc:
+            print(f"walkweigh cows: {exc}", file=sys.stderr)
+            return 1
     print(f"cow {r.tag}: {len(r.passes)} passes, {r.outliers} flagged; "
           f"herd reference {_fmt(r.reference_kg, '.1f')} kg; "
           f"latest {_fmt(r.latest_kg, '.1f')} kg, trend {_fmt(r.trend_kg_per_day, '+.2f')} kg/day")
@@ -201,6 +209,7 @@ def add_parsers(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("tag", nargs="?", help="one cow: her history day by day")
     p.add_argument("--passes", action="store_true", help="with TAG: every pass, its flag and filtered weight")
     p.add_argument("--json", action="store_true", help="the same as the Zenoh query replies (JSON)")
+    p.add_argument("--plot", metavar="FILE.png", help="with TAG: draw her passes, trajectory and alerts")
     p.add_argument("--tz-offset-h", type=float, default=0.0,
                    help="farm time minus UTC, hours: where a day starts (default %(default)s)")
     p.set_defaults(func=_cmd_cows)

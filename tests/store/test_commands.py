@@ -211,3 +211,15 @@ def test_replay_gives_the_live_weights(system):
     # `process` prints weights rounded to 0.01 kg (shared.messages.weight_record)
     assert [(r["tag"], r["status"], r["weight_kg"]) for r in offline] == \
         [(t, s, None if kg is None else round(kg, 2)) for t, _, _, s, kg in first]
+
+
+def test_cows_tag_plot_draws_a_png(tmp_path, capsys):
+    from services.cli import main as cli_main
+
+    data = tmp_path / "d"
+    assert cli_main(["weighings", "import", str(KFINO / "spring1.csv"), "--tag-col", "IDE", "--weight-col", "Poids",
+                     "--time-col", "Day", "--data-dir", str(data)]) == 0
+    png = tmp_path / "cow.png"
+    assert cli_main(["cows", "250016286863027", "--plot", str(png), "--data-dir", str(data)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
+    assert cli_main(["cows", "999999999999999", "--plot", str(png), "--data-dir", str(data)]) == 1
