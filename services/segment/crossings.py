@@ -39,7 +39,15 @@ large as the leg steps and overlap stages ("1+1", "1+2") can weigh like the cow:
 - two acceptable plateaus with a two-cow load between them mean a missed read: not weighed;
 - no reference weight: a lone pass takes its highest long plateau; a crowded one is not
   weighed ("unweighable", with the reason) rather than guessed;
-- no acceptable subsection: "unweighable", empty samples, the reason names the closest one.
+- no acceptable subsection: "unweighable", empty samples, the reason names the closest one;
+- a lone pass without reference whose long plateau weighs far less than a shorter stage is
+  one pair of legs, not her: "unweighable";
+- last checks that need no transient (a missed one moves a boundary into the next stage,
+  e.g. a slow cow's gradual step-off merging "2" with "1" and "1+1"): the two halves of the
+  published interval weigh within ``plateau_split_rel`` of the level (one plateau), and it
+  ends at least ``next_read_margin_rel`` of her own step-on-to-read time before the next
+  cow's read (the next cow is on well before her ear reaches the antenna); otherwise
+  "unweighable" with the reason.
 
 Everything depends only on sample values, sample timestamps and tag timestamps: the decision
 points (episode edges, section ends, peak-search windows) are functions of the data, and the
@@ -1030,6 +1038,13 @@ class Segmenter:
         if not crowded:
             # one cow alone on the platform: her whole weight is the highest long plateau
             chosen = max(ok, key=lambda s: s.mean_kg)
+            # ... unless a shorter stage of the pass weighs clearly more: then her "2" was
+            # too short and the long plateau is one pair of legs ("1", about half of her)
+            top = max((s.mean_kg for s in mine if math.isfinite(s.mean_kg)), default=0.0)
+            if top > 1.25 * chosen.mean_kg:
+                return None, (f"no reference weight: the longest plateaus of the lone pass "
+                              f"({chosen.mean_kg:.0f} kg) weigh far less than a shorter stage "
+                              f"({top:.0f} kg): one pair of legs, not weighed")
             return chosen, "no reference weight: highest plateau >= min_alone_s of a lone pass"
         # In a crowd, "1+1" / "1+2" plateaus last as long as her "2" and, without her
         # weight, nothing in the load tells them apart: not weighed rather than a guess.

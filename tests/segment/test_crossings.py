@@ -498,3 +498,20 @@ def test_missed_step_off_in_a_crowd_gives_no_contaminated_weight(seed):
     old += seg.add_samples(s.t_ns, s.force_kg) + seg.flush()
     assert max(abs(c.samples_kg.mean() - true[c.tag]) / true[c.tag] for c in old
                if c.status in ("ok", "long") and c.tag in true) > 0.05
+
+
+def test_lone_cow_without_reference_is_not_weighed_on_one_pair_of_legs():
+    # she trots on (1.6 m/s) and slows to 0.5 m/s as her front legs leave: four legs on
+    # for 0.56 s only, then her hind pair alone for 2.8 s, the one long plateau of the pass
+    # (under half of her); without a reference it must not be published as her weight
+    sc = Scene(12, seed=33)
+    t_off = 2.0 + 2.3 / 1.6
+    sc.add("A", 610.0, [(2.0, 0.0), (t_off, 2.3), (t_off + 3.0 / 0.5, 5.3)])
+    out, _ = run(sc, refs={})
+    assert len(out) == 1 and out[0].tag == "A"
+    assert out[0].status == "unweighable", (out[0].reason, out[0].samples_kg.mean())
+    assert "pair of legs" in out[0].reason
+    # slower, her "2" lasts long enough and is weighed without a reference
+    sc = Scene(14, seed=33).walk("A", 610.0, 2.0, 0.5)
+    out, _ = run(sc, refs={})
+    assert out[0].status == "ok" and inside(out[0], sc.alone(0)), out[0].reason
