@@ -17,13 +17,15 @@ is closed by the next cow's tag, by the platform becoming empty, by a gap in the
 ``section_timeout_s``.  It is published once every tag up to its end is known (tags may lag
 the samples by up to ``tag_lateness_s``) and the detector is known ``pad`` samples past it.
 
-Subsections: the prominent detector maxima around the section (search: ``find_transients``)
-cut the load into subsections.  Neighbours with close means are merged (§5.2: missing
-transition points).  The section's own stretch runs from its cow's step-on to the next cow's
-step-on, not from read to read: the tag is read some time after the cow stepped on (antenna
-mid-platform, tag on the ear), so the end is moved back to the last transient before the next
-read across which the load rises by a pair of legs (``step_on_rel``); both step-ons are hard
-subsection boundaries.  A subsection belongs to the section holding its midpoint.
+Subsections: the prominent detector maxima around the section (search: ``find_transients``),
+and the maxima of a longer two-window mean shift where the detector saw none (a slow cow's
+gradual step-off, ``slow_detector_s``), cut the load into subsections. Neighbours with close
+means are merged (§5.2: missing transition points). The section's own stretch runs from its
+cow's step-on to the next cow's step-on, not from read to read: the tag is read some time
+after the cow stepped on (antenna mid-platform, tag on the ear), so the end is moved back to
+the last transient before the next read across which the load rises by a pair of legs
+(``step_on_rel``); both step-ons are hard subsection boundaries. A subsection belongs to the
+section holding its midpoint.
 
 Choice (the cost, :class:`WholeCowCost`, kept apart from the search): duration >=
 ``min_alone_s`` between two physical transients, and a mean within ``weight_tol_rel`` of the
@@ -64,7 +66,12 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from services.segment.detector import MeanShiftDetector, SlidingDftMagnitude, find_transients
+from services.segment.detector import (
+    MeanShiftDetector,
+    SlidingDftMagnitude,
+    find_transients,
+    mean_shift_curve,
+)
 from services.segment.filters import ZeroFrequencyFilter, window_samples
 
 __all__ = ["Crossing", "Segmenter", "SegmenterParams", "Subsection", "WholeCowCost"]
@@ -132,6 +139,11 @@ class SegmenterParams:
     plateau_split_rel : float
         The two halves of a chosen interval must have means within this fraction of the
         level (reference weight, else the interval mean), in (0, 1].
+    slow_detector_s : float or None
+        Half-window of a second, longer transient search (two-window mean shift) for
+        gradual transients the detector misses, s; ``None`` = twice the detector window
+        (1 s at the defaults: gait swings average out), 0 = off, else at least the
+        detector window.
     search : str
         Where the transients are: ``"dft"`` (thesis Fig. 5.4, ``|X(1)|`` of a sliding DFT)
         or ``"meanshift"`` (two-window mean-shift change-point scan); the cost is the same.
@@ -159,6 +171,7 @@ class SegmenterParams:
     search: str = "dft"
     next_read_margin_rel: float = 0.5
     plateau_split_rel: float = 0.05
+    slow_detector_s: float | None = None
 
     def __post_init__(self) -> None:
         def positive(name: str) -> None:
@@ -204,6 +217,12 @@ class SegmenterParams:
         if not 0 < self.plateau_split_rel <= 1:
             raise ValueError(
                 f"plateau_split_rel must be in (0, 1], got {self.plateau_split_rel!r}")
+        if self.slow_detector_s is not None:
+            non_negative("slow_detector_s")
+        if 0 < self.slow_s < self.detector_s:
+            raise ValueError(
+                f"slow_detector_s={self.slow_s} must be 0 (off) or at least "
+                f"detector_window_s={self.detector_s}")
         if not 0 <= self.merge_rel < 1:
             raise ValueError(f"merge_rel must be in [0, 1), got {self.merge_rel!r}")
         if 2 * self.edge_guard_s >= self.min_alone_s:
@@ -218,6 +237,11 @@ class SegmenterParams:
     def detector_s(self) -> float:
         """Effective detector window in s (``min_alone_s / 2`` unless set)."""
         return self.min_alone_s / 2 if self.detector_window_s is None else self.detector_window_s
+
+    @property
+    def slow_s(self) -> float:
+        """Effective half-window of the slow transient search, s (0 = off)."""
+        return 2 * self.detector_s if self.slow_detector_s is None else self.slow_detector_s
 
     @property
     def gap_s(self) -> float:
@@ -409,6 +433,7 @@ class Segmenter:
         self._df, self._dd = self._filt.delay, self._det.delay
         self._hold = max(1, int(round(p.empty_hold_s * p.rate_hz)))
         self._guard = int(round(p.edge_guard_s * p.rate_hz))
+        self._slow = int(round(p.slow_s * p.rate_hz))
         self._pad = 2 * self._ld + self._hold
         self._alpha = 1.0 / (p.zero_tau_s * p.rate_hz)
         self._gap_ns = int(round(p.gap_s * 1e9))
@@ -813,7 +838,13 @@ class Segmenter:
             # make as many), so only the last min_alone_s, less the edge guard at both
             # ends, is trusted.
             first = chosen.core_end - max(1, self.cost.min_len - 2 * self._guard)
-            if first > chosen.core_start:
+            if right_kind == "tag" and chosen.end > b:
+                # the rule trusts the right end, but no transient separates it from the
+                # next cow's read, when she is on for sure: the end of "2" was not seen
+                chosen, reason = None, (reason + "; but it runs past the next cow's read "
+                                        "with no transient between: its right end is not "
+                                        "the end of her alone stage, not weighed")
+            elif first > chosen.core_start:
                 chosen = self._clip_core(ep, chosen, first)
                 reason += "; crowded: only the rightmost min_alone_s-long stretch kept"
         if chosen is not None:
@@ -963,6 +994,15 @@ class Segmenter:
         # a step of transient_prominence_rel x level, through the detector's step gain
         prom = p.transient_prominence_rel * level * self._det.step_gain
         peaks = [int(k) + lo for k in find_transients(d, prom, min_distance=max(1, self._ld // 4))]
+        if self._slow > 0:
+            # second, longer search for gradual transients (a slow cow's legs leaving one
+            # by one over a stride): a mean shift between two windows of slow_detector_s,
+            # where gait swings average out, kept only where the fast detector saw nothing
+            ms = mean_shift_curve(f, self._slow)
+            slow = [int(k) + lo for k in find_transients(
+                ms, p.transient_prominence_rel * level, min_distance=self._slow)]
+            near = self._ld // 2
+            peaks = sorted(peaks + [k for k in slow if all(abs(k - q) > near for q in peaks)])
         raw_peaks = peaks
         peaks = [k for k in peaks if all(abs(k - c) > self._guard for c in forced)]
         inner = sorted([(k, "peak") for k in peaks] + [(c, "cut") for c in forced])

@@ -174,6 +174,46 @@ def find_transients(
     return peaks.astype(np.int64)
 
 
+def mean_shift_curve(x: np.ndarray, half: int) -> np.ndarray:
+    """Two-window mean shift of a whole array: the offline twin of :class:`MeanShiftDetector`.
+
+    Parameters
+    ----------
+    x : numpy.ndarray, shape (n,)
+        Signal, kg (filtered load); NaN makes every window that holds it NaN.
+    half : int
+        Samples in each of the two windows, >= 1.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n,), float64
+        ``out[k] = |mean(x[k:k + half]) - mean(x[k - half:k])|`` for
+        ``half <= k <= n - half`` (a step between samples ``k - 1`` and ``k`` gives its
+        height), NaN elsewhere.  Used with a window longer than the streaming detector's
+        to find gradual transients (a slow cow's legs leaving one by one) whose detector
+        bump is too flat to stand out.
+
+    Raises
+    ------
+    ValueError
+        If ``half < 1``.
+    """
+    if half < 1:
+        raise ValueError(f"half must be >= 1, got {half!r}")
+    v = np.asarray(x, dtype=np.float64).ravel()
+    out = np.full(v.size, np.nan)
+    if v.size < 2 * half:
+        return out
+    c = np.concatenate(([0.0], np.cumsum(np.where(np.isfinite(v), v, 0.0))))
+    bad = np.concatenate(([0], np.cumsum(~np.isfinite(v))))
+    k = np.arange(half, v.size - half + 1)
+    right = (c[k + half] - c[k]) / half
+    left = (c[k] - c[k - half]) / half
+    nbad = bad[k + half] - bad[k - half]
+    out[k] = np.where(nbad == 0, np.abs(right - left), np.nan)
+    return out
+
+
 class MeanShiftDetector:
     """Alternative search: two-sample mean shift over a sliding window (a change-point scan).
 

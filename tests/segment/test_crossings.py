@@ -388,7 +388,8 @@ def test_whole_cow_cost_rules():
     {"rate_hz": 0.0}, {"min_alone_s": -1.0}, {"detector_window_s": 2.0},
     {"filter_window_s": 0.6}, {"weight_tol_rel": 1.5}, {"section_timeout_s": 4.0},
     {"edge_guard_s": 0.6}, {"rate_hz": 2.0}, {"search": "pelt"},
-    {"next_read_margin_rel": 1.5}, {"plateau_split_rel": 0.0},
+    {"next_read_margin_rel": 1.5}, {"plateau_split_rel": 0.0}, {"slow_detector_s": 0.2},
+    {"slow_detector_s": -1.0},
 ])
 def test_invalid_params_raise(kw):
     with pytest.raises(ValueError):
@@ -473,7 +474,8 @@ def test_interval_ending_close_to_the_next_read_is_not_weighed():
 def test_missed_step_off_in_a_crowd_gives_no_contaminated_weight(seed):
     # development sessions of the simulator in which a slow cow's gradual step-off (or a
     # step-on hidden by it) was missed and the crowded rightmost-min_alone_s rule used to
-    # weigh her on "1+1", 10-18 % off; now every weighed tagged crossing is within 3 %
+    # weigh her on "1+1", 10-18 % off (segmenter of commit cda43a1); now every weighed
+    # tagged crossing is within 3 %
     from services.acquire import simulator as sim
     s = sim.simulate_session(seed, n_cows=12)
     rng = np.random.default_rng(10_000 + seed)  # the benchmark's reference weights
@@ -489,15 +491,6 @@ def test_missed_step_off_in_a_crowd_gives_no_contaminated_weight(seed):
     assert len(weighed) >= 6
     errs = [abs(c.samples_kg.mean() - true[c.tag]) / true[c.tag] for c in weighed]
     assert max(errs) < 0.03, sorted(errs)[-3:]
-    # the same sessions with the new checks switched off show the contamination
-    seg = Segmenter(SegmenterParams(rate_hz=s.rate_hz, plateau_split_rel=1.0,
-                                    next_read_margin_rel=0.0), refs.get)
-    old = []
-    for x, tag in sorted(zip(s.tag_t_s, s.tag_ids, strict=True)):
-        old += seg.add_tag(s.t0_ns + int(round(x * 1e9)), tag)
-    old += seg.add_samples(s.t_ns, s.force_kg) + seg.flush()
-    assert max(abs(c.samples_kg.mean() - true[c.tag]) / true[c.tag] for c in old
-               if c.status in ("ok", "long") and c.tag in true) > 0.05
 
 
 def test_lone_cow_without_reference_is_not_weighed_on_one_pair_of_legs():
