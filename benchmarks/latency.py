@@ -252,7 +252,8 @@ def hop_pub(args: argparse.Namespace) -> int:
 
     n_samples = _samples_for_size(args.size)
     with bus.open_session(_hop_bus(args.mode, args.hub)) as s:
-        pub = bus.Publisher(s, f"walkweigh/{FARM}/{SCALE}/raw/samples")
+        pub = bus.Publisher(s, f"walkweigh/{FARM}/{SCALE}/raw/samples",
+                            cache=0 if args.publisher == "plain" else bus.DEFAULT_CACHE)
         if not pub.wait_matching(30.0):
             print("no subscriber matched", file=sys.stderr)
             return 1
@@ -305,7 +306,8 @@ class HopResult:
     wake_ms: list[float] = field(default_factory=list)
 
 
-def run_hop(mode: str, duration_s: float, rate: float, size: int, work: Path) -> HopResult:
+def run_hop(mode: str, duration_s: float, rate: float, size: int, work: Path,
+            publisher: str = "advanced") -> HopResult:
     """One hop measurement: router here, subscriber and publisher as two child processes."""
     from shared import bus
 
@@ -324,7 +326,8 @@ def run_hop(mode: str, duration_s: float, rate: float, size: int, work: Path) ->
     out = work / f"hop-{mode}.json"
     children = Children(work)
     me = [sys.executable, os.path.abspath(__file__)]
-    common = ["--mode", mode, "--hub", hub, "--count", str(count), "--rate", str(rate), "--size", str(size)]
+    common = ["--mode", mode, "--hub", hub, "--count", str(count), "--rate", str(rate), "--size", str(size),
+              "--publisher", publisher]
     try:
         with bus.open_session(hub_settings(hub)):
             children.start(f"hop-sub-{mode}", [*me, "_hop-sub", *common, "--out", str(out)])
@@ -351,7 +354,7 @@ def cmd_hop(args: argparse.Namespace) -> list[list[object]]:
     with tempfile.TemporaryDirectory(prefix="ww-hop-") as tmp:
         rows = []
         for mode in args.modes:
-            r = run_hop(mode, args.duration, args.rate, args.size, Path(tmp))
+            r = run_hop(mode, args.duration, args.rate, args.size, Path(tmp), args.publisher)
             lat = r.lat_ms
             rows.append([mode, r.size, f"{r.received}/{r.sent}", pct(lat, 50), pct(lat, 99),
                          pct(lat, 99.9), max(lat) if lat else float("nan"),
@@ -362,7 +365,7 @@ def cmd_hop(args: argparse.Namespace) -> list[list[object]]:
     header = ["bus mode", "bytes", "received", "p50 ms", "p99 ms", "p99.9 ms", "max ms", "% > 5 ms",
               "wake-up p99 ms", "p99<=5ms"]
     print("\nBus hop latency, publisher -> subscriber in two processes through a router on loopback, "
-          f"{args.rate:g} msg/s for {args.duration:g} s:")
+          f"{args.rate:g} msg/s for {args.duration:g} s, {args.publisher} shared.bus.Publisher:")
     print(table(rows, header))
     print("(wake-up p99: how late a thread of the router process woke from a 10 ms sleep during the same "
           "run, no bus involved: the machine's scheduling delay under its current load)")
@@ -590,6 +593,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         q.add_argument("--rate", type=float, default=100.0, help="messages per second (default 100)")
         q.add_argument("--size", type=int, default=1024, help="payload bytes, about (default 1024)")
         q.add_argument("--modes", nargs="+", default=["peer", "client"], choices=["peer", "client"])
+        q.add_argument("--publisher", choices=["advanced", "plain"], default="advanced",
+                       help="shared.bus.Publisher with its cache (what the services use) or without")
 
     def live_flags(q: argparse.ArgumentParser) -> None:
         q.add_argument("--speed", type=float, default=1.0, help="simulator speed (default 1: real time)")
@@ -612,6 +617,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         q.add_argument("--rate", type=float, required=True)
         q.add_argument("--size", type=int, required=True)
         q.add_argument("--out")
+        q.add_argument("--publisher", default="advanced")
     args = p.parse_args(argv)
     if args.cmd is None:
         args = p.parse_args(["all", *(argv or sys.argv[1:])])
