@@ -508,3 +508,32 @@ def test_lone_cow_without_reference_is_not_weighed_on_one_pair_of_legs():
     sc = Scene(14, seed=33).walk("A", 610.0, 2.0, 0.5)
     out, _ = run(sc, refs={})
     assert out[0].status == "ok" and inside(out[0], sc.alone(0)), out[0].reason
+
+
+@pytest.mark.parametrize("seed,tag", [(0, "982000813270237"), (20, "982000241569546"),
+                                      (21, "982000630714413")])
+def test_slow_cow_gradual_step_off_is_found_by_the_slow_search(seed, tag):
+    # development sessions: a lone cow at about 0.2 m/s lifts her front legs one by one
+    # over a stride, too gradually for the 0.5 s detector, so "2" merged with "1" (no
+    # subsection matched her reference); the longer mean-shift search finds the step-off
+    from services.acquire import simulator as sim
+    s = sim.simulate_session(seed, n_cows=12)
+    cow = next(c for c in s.cows if c.tag == tag)
+    assert cow.kind == "single" and cow.speed_m_s < 0.25
+
+    def weigh(**kw):
+        seg = Segmenter(SegmenterParams(rate_hz=s.rate_hz, **kw),
+                        {c.tag: c.weight_kg for c in s.cows}.get)
+        out = []
+        for x, tag in sorted(zip(s.tag_t_s, s.tag_ids, strict=True)):
+            out += seg.add_tag(s.t0_ns + int(round(x * 1e9)), tag)
+        out += seg.add_samples(s.t_ns, s.force_kg) + seg.flush()
+        return next(c for c in out if c.tag == cow.tag)
+
+    c = weigh()
+    assert c.status == "ok", c.reason
+    a, b = (c.t_start_ns - s.t0_ns) / 1e9, (c.t_end_ns - s.t0_ns) / 1e9
+    tol = 1.0 / s.rate_hz  # the true interval starts between two samples
+    assert any(lo - tol <= a and b <= hi + tol for lo, hi in cow.alone_full_s), (a, b)
+    assert abs(c.samples_kg.mean() - cow.weight_kg) < 0.01 * cow.weight_kg
+    assert weigh(slow_detector_s=0.0).status == "unweighable"

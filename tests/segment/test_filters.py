@@ -5,7 +5,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.segment.detector import MeanShiftDetector, SlidingDftMagnitude, find_transients
+from services.segment.detector import (
+    MeanShiftDetector,
+    SlidingDftMagnitude,
+    find_transients,
+    mean_shift_curve,
+)
 from services.segment.filters import ZeroFrequencyFilter, window_samples
 
 
@@ -167,3 +172,26 @@ def test_step_gains():
         assert np.nanmax(y) == pytest.approx(s * det.step_gain, rel=0.02)
     with pytest.raises(ValueError):
         MeanShiftDetector(4)
+
+
+@pytest.mark.parametrize("half", [1, 7, 50])
+def test_mean_shift_curve_equals_direct_definition(half):
+    x = _signal(3, n=400)
+    x[123] = np.nan
+    out = mean_shift_curve(x, half)
+    for k in range(x.size):
+        if half <= k <= x.size - half:
+            w = x[k - half : k + half]
+            want = abs(x[k : k + half].mean() - x[k - half : k].mean())
+            if np.isfinite(w).all():
+                assert out[k] == pytest.approx(want, rel=1e-9, abs=1e-9)
+            else:
+                assert np.isnan(out[k])
+        else:
+            assert np.isnan(out[k])
+    # a step of h kg gives h at the step, less either side
+    step = np.r_[np.zeros(100), np.full(100, 30.0)]
+    ms = mean_shift_curve(step, 20)
+    assert int(np.nanargmax(ms)) == 100 and ms[100] == pytest.approx(30.0)
+    with pytest.raises(ValueError):
+        mean_shift_curve(x, 0)
