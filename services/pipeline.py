@@ -27,6 +27,8 @@ log = logging.getLogger("walkweigh.pipeline")
 
 SAMPLE_COLUMNS = ("t", "force_kg")
 RFID_COLUMNS = ("t", "tag")
+#: Times an MCAP log time can hold: unsigned 64-bit ns, kept to int64 (years 1970 to 2262), s.
+MAX_TIME_S = (2**63 - 1) / 1e9
 
 
 @dataclass
@@ -45,6 +47,31 @@ class ImportReport:
             self.examples.append(f"{where}: {reason}")
 
 
+def _lines(path: Path) -> Iterator[tuple[int, str]]:
+    """``(line number, text)`` of a UTF-8 text file, header first.
+
+    Raises
+    ------
+    ValueError
+        The file is not UTF-8 text.
+    """
+    with open(path, encoding="utf-8") as f:
+        try:
+            yield from enumerate(f, start=1)
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start} of a "
+                             "block)") from None
+
+
+def _time_problem(t: float) -> str:
+    """Why ``t`` (s since the epoch) cannot be a sample time; empty if it can."""
+    if not math.isfinite(t):
+        return "not finite"
+    if not 0.0 <= t < MAX_TIME_S:
+        return "out of range"
+    return ""
+
+
 def _check_header(path: Path, line: str, expected: tuple[str, ...]) -> None:
     header = [h.strip().lstrip("\ufeff") for h in line.strip().split(",")]
     if tuple(header) != expected:
@@ -55,43 +82,45 @@ def _check_header(path: Path, line: str, expected: tuple[str, ...]) -> None:
 def read_samples_csv(path: str | Path, report: ImportReport) -> tuple[np.ndarray, np.ndarray]:
     """Read ``t,force_kg`` rows; return int64 ns times and float64 kg, in file order.
 
-    Rows that do not parse, have a non-finite time, or whose time goes backwards are
-    rejected and counted; a non-finite force is kept as NaN (a counted invalid sample).
+    Rows that do not parse, have a time that is not finite or not in ``[0, MAX_TIME_S)``, or
+    whose time goes backwards are rejected and counted; a non-finite force is kept as NaN (a
+    counted invalid sample).
 
     Raises
     ------
     ValueError
-        The header is not ``t,force_kg``.
+        The header is not ``t,force_kg``, or the file is not UTF-8 text.
     """
     path = Path(path)
     t_s: list[float] = []
     kg: list[float] = []
-    with open(path) as f:
-        _check_header(path, f.readline(), SAMPLE_COLUMNS)
-        last = -math.inf
-        for n, line in enumerate(f, start=2):
-            if not line.strip():
-                continue
-            parts = line.split(",")
-            try:
-                if len(parts) != 2:
-                    raise ValueError
-                t, x = float(parts[0]), float(parts[1])
-            except ValueError:
-                report.reject("unparsable row", f"{path.name} line {n}")
-                continue
-            if not math.isfinite(t):
-                report.reject("time not finite", f"{path.name} line {n}")
-                continue
-            if t < last:
-                report.reject("time goes backwards", f"{path.name} line {n}")
-                continue
-            if not math.isfinite(x):
-                report.reject("force not finite (kept as NaN)", f"{path.name} line {n}")
-                x = math.nan
-            last = t
-            t_s.append(t)
-            kg.append(x)
+    lines = _lines(path)
+    _check_header(path, next(lines, (1, ""))[1], SAMPLE_COLUMNS)
+    last = -math.inf
+    for n, line in lines:
+        if not line.strip():
+            continue
+        parts = line.split(",")
+        try:
+            if len(parts) != 2:
+                raise ValueError
+            t, x = float(parts[0]), float(parts[1])
+        except ValueError:
+            report.reject("unparsable row", f"{path.name} line {n}")
+            continue
+        problem = _time_problem(t)
+        if problem:
+            report.reject(f"time {problem}", f"{path.name} line {n}")
+            continue
+        if t < last:
+            report.reject("time goes backwards", f"{path.name} line {n}")
+            continue
+        if not math.isfinite(x):
+            report.reject("force not finite (kept as NaN)", f"{path.name} line {n}")
+            x = math.nan
+        last = t
+        t_s.append(t)
+        kg.append(x)
     t_arr = np.asarray(t_s, dtype=np.float64)
     t_ns = (np.floor(t_arr) * 1e9).astype(np.int64) + np.round((t_arr % 1.0) * 1e9).astype(np.int64)
     return t_ns, np.asarray(kg, dtype=np.float64)
@@ -103,31 +132,32 @@ def read_rfid_csv(path: str | Path, report: ImportReport) -> list[tuple[int, str
     Raises
     ------
     ValueError
-        The header is not ``t,tag``.
+        The header is not ``t,tag``, or the file is not UTF-8 text.
     """
     path = Path(path)
     out: list[tuple[int, str]] = []
-    with open(path) as f:
-        _check_header(path, f.readline(), RFID_COLUMNS)
-        for n, line in enumerate(f, start=2):
-            if not line.strip():
-                continue
-            parts = [p.strip() for p in line.split(",")]
-            try:
-                if len(parts) != 2:
-                    raise ValueError
-                t = float(parts[0])
-            except ValueError:
-                report.reject("unparsable tag row", f"{path.name} line {n}")
-                continue
-            tag = parts[1]
-            if not math.isfinite(t):
-                report.reject("tag time not finite", f"{path.name} line {n}")
-                continue
-            if not tag or tag in ("0", "null", "None"):
-                report.reject("empty tag", f"{path.name} line {n}")
-                continue
-            out.append((int(round(t * 1e9)), tag))
+    lines = _lines(path)
+    _check_header(path, next(lines, (1, ""))[1], RFID_COLUMNS)
+    for n, line in lines:
+        if not line.strip():
+            continue
+        parts = [p.strip() for p in line.split(",")]
+        try:
+            if len(parts) != 2:
+                raise ValueError
+            t = float(parts[0])
+        except ValueError:
+            report.reject("unparsable tag row", f"{path.name} line {n}")
+            continue
+        tag = parts[1]
+        problem = _time_problem(t)
+        if problem:
+            report.reject(f"tag time {problem}", f"{path.name} line {n}")
+            continue
+        if not tag or tag in ("0", "null", "None"):
+            report.reject("empty tag", f"{path.name} line {n}")
+            continue
+        out.append((min(int(round(t * 1e9)), 2**63 - 1), tag))
     out.sort()
     return out
 
@@ -205,16 +235,26 @@ def raw_events(path: str | Path, report: ReadReport | None = None) -> Iterator[R
     """Samples and tags of a recording in time order: ``("samples", SampleBatch)`` / ``("tag", TagRead)``.
 
     Only the first scale found is processed; other scales' messages are counted and logged.
+    Messages of a foreign schema or encoding, and payloads that do not decode as their schema,
+    are skipped and counted in ``report.skipped``; walkweigh's other messages (crossings,
+    weights, health...) are not input and are passed over silently.
     """
+    report = report if report is not None else ReadReport()
     items: list[tuple[int, int, RawEvent]] = []
     scale = None
     others = 0
     for n, rec in enumerate(read_records(path, report=report)):
+        if rec.schema not in m.BY_SCHEMA or rec.message_encoding != m.MESSAGE_ENCODING:
+            report.skipped += 1
+            log.warning("skipping a message on %s: schema %r, encoding %r is not walkweigh's",
+                        rec.topic, rec.schema, rec.message_encoding)
+            continue
         if rec.schema not in (m.SampleBatch.SCHEMA, m.TagRead.SCHEMA):
             continue
         try:
             msg = rec.decode()
         except Exception as exc:  # noqa: BLE001 - a bad message is skipped, counted, logged
+            report.skipped += 1
             log.warning("skipping a bad %s message on %s: %s", rec.schema, rec.topic, exc)
             continue
         assert isinstance(msg, m.SampleBatch | m.TagRead)
@@ -236,8 +276,23 @@ def raw_events(path: str | Path, report: ReadReport | None = None) -> Iterator[R
 
 
 def process_events(events: Iterable[RawEvent], settings: Settings,
-                   reference_weight: Callable[[str], float | None]) -> Iterator[ProcessedCrossing]:
-    """Segment and weigh a time-ordered stream of raw events (the offline pipeline)."""
+                   reference_weight: Callable[[str], float | None],
+                   stats: dict[str, int] | None = None) -> Iterator[ProcessedCrossing]:
+    """Segment and weigh a time-ordered stream of raw events (the offline pipeline).
+
+    Parameters
+    ----------
+    events : iterable of (str, message)
+        As :func:`raw_events` yields them.
+    settings : Settings
+        Segment and estimate settings.
+    reference_weight : callable
+        ``tag -> kg or None``.
+    stats : dict, optional
+        Filled, once the stream ends, with the segmenter's counts of rejected input:
+        ``samples_not_finite`` (NaN/inf samples, treated as gaps), ``gaps`` (time steps too
+        long or backwards), ``stray_tags`` and ``late_tags``.
+    """
     method = resolve_method(settings.estimate.method)
     use_models(settings.estimate.models_dir)
     s = settings.segment
@@ -248,7 +303,7 @@ def process_events(events: Iterable[RawEvent], settings: Settings,
             est = weigh(np.asarray(c.samples_kg), c.rate_hz, c.status, method)
             yield ProcessedCrossing(c, est.weight_kg, est.uncertainty_kg, est.status, est.method)
 
-    for kind, msg in events:
+    for _kind, msg in events:
         if isinstance(msg, m.SampleBatch):
             yield from weighed(stream.samples(np.asarray(msg.sample_t_ns, dtype=np.int64),
                                               np.asarray(msg.force_kg, dtype=np.float64),
@@ -256,6 +311,17 @@ def process_events(events: Iterable[RawEvent], settings: Settings,
         elif isinstance(msg, m.TagRead):
             yield from weighed(stream.tag(msg.t_ns, msg.tag))
     yield from weighed(stream.flush())
+    if stats is not None:
+        stats.update(segmenter_counts(stream))
+
+
+def segmenter_counts(stream: SegmentStream) -> dict[str, int]:
+    """The segmenter's counts of rejected input (all zero before the first batch)."""
+    seg = stream.segmenter
+    if seg is None:
+        return {"samples_not_finite": 0, "gaps": 0, "stray_tags": 0, "late_tags": 0}
+    return {"samples_not_finite": seg.n_nonfinite, "gaps": seg.n_gaps,
+            "stray_tags": seg.n_stray_tags, "late_tags": seg.n_late_tags}
 
 
 def process_file(path: str | Path, settings: Settings, herd: dict[str, float],
@@ -265,6 +331,9 @@ def process_file(path: str | Path, settings: Settings, herd: dict[str, float],
     results = list(process_events(raw_events(path, report), settings, herd.get))
     if report.truncated:
         log.warning("%s was truncated (%s): processed what was readable", path, report.error)
+    if report.skipped:
+        log.warning("%s: %d messages skipped (foreign schema or encoding, or undecodable)",
+                    path, report.skipped)
     if out is not None:
         with open(out, "w") as f:
             for r in results:

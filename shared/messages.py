@@ -69,6 +69,16 @@ class SampleBatch(Message, frozen=True, kw_only=True):
     flags: list[int] = []
     first_index: int = 0
 
+    def __post_init__(self) -> None:
+        # Checked at decode too (msgspec runs this and reports a ValidationError), so a
+        # malformed batch is a counted rejection at the subscriber, not a crash of the core.
+        if len(self.sample_t_ns) != len(self.force_kg):
+            raise ValueError(f"{len(self.sample_t_ns)} sample times but {len(self.force_kg)} forces")
+        if self.flags and len(self.flags) != len(self.force_kg):
+            raise ValueError(f"{len(self.flags)} flags for {len(self.force_kg)} samples")
+        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise ValueError(f"rate_hz must be finite and > 0, not {self.rate_hz}")
+
 
 FLAG_MOTION = 1
 FLAG_OVERLOAD = 2

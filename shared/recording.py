@@ -14,14 +14,12 @@ A crash must lose at most about one second: the recorder closes the open chunk e
 from __future__ import annotations
 
 import logging
-import struct
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
 
-from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import Writer
 
@@ -31,6 +29,7 @@ log = logging.getLogger(__name__)
 
 PROFILE = "walkweigh"
 LIBRARY = "walkweigh"
+MESSAGE_ENCODING_JSON = m.MESSAGE_ENCODING
 
 
 @dataclass(frozen=True)
@@ -49,6 +48,8 @@ class Record:
         Its source time (``t_ns``).
     data : bytes
         The JSON payload as it crossed the bus.
+    message_encoding : str
+        The channel's message encoding (``json`` for walkweigh's own channels).
     """
 
     topic: str
@@ -56,6 +57,7 @@ class Record:
     log_time_ns: int
     publish_time_ns: int
     data: bytes
+    message_encoding: str = MESSAGE_ENCODING_JSON
 
     def decode(self) -> m.Message:
         """Decode the payload as its registered message type.
@@ -228,6 +230,7 @@ def _records(reader_iter: Iterator) -> Iterator[Record]:
             log_time_ns=message.log_time,
             publish_time_ns=message.publish_time,
             data=bytes(message.data),
+            message_encoding=channel.message_encoding,
         )
 
 
@@ -238,21 +241,28 @@ class ReadReport:
     Attributes
     ----------
     truncated : bool
-        The file had no footer (its writer was killed); only complete chunks were read.
+        The file had no footer (its writer was killed) or a damaged chunk; only the complete
+        chunks before the damage were read.
     error : str
         Why reading stopped early, if it did.
+    skipped : int
+        Messages a reader of walkweigh messages could not use and skipped: a foreign schema,
+        another message encoding, a payload that does not decode as its schema (counted by
+        the caller that decodes, e.g. :func:`services.pipeline.raw_events`).
     """
 
     truncated: bool = False
     error: str = ""
+    skipped: int = 0
 
 
 def read_records(path: str | Path, topics: list[str] | None = None,
                  report: ReadReport | None = None) -> Iterator[Record]:
     """Yield every message of a recording in file order.
 
-    A file without its footer (writer killed) is read up to its last complete chunk; the
-    loss is noted in ``report`` and logged, never raised.
+    A file without its footer (writer killed), or with a damaged chunk, is read up to its
+    last complete, intact chunk; the loss is noted in ``report`` and logged, never raised. No
+    message is yielded twice.
 
     Raises
     ------
@@ -265,31 +275,40 @@ def read_records(path: str | Path, topics: list[str] | None = None,
         try:
             reader = make_reader(f)
             summary_ok = reader.get_summary() is not None
-        except (McapError, EOFError, ValueError, OSError, struct.error) as exc:
+        except Exception as exc:  # noqa: BLE001 - a damaged summary raises many kinds
             summary_ok = False
-            first = str(exc)
+            first = f"{type(exc).__name__}: {exc}"
         else:
             first = ""
+        done = 0
         if summary_ok:
             try:
-                yield from _records(reader.iter_messages(topics=topics, log_time_order=False))
+                for rec in _records(reader.iter_messages(topics=topics, log_time_order=False)):
+                    yield rec
+                    done += 1
                 return
-            except (McapError, EOFError, ValueError, struct.error) as exc:
-                first = str(exc)
+            except Exception as exc:  # noqa: BLE001 - a damaged chunk raises whatever its decompressor does
+                first = f"{type(exc).__name__}: {exc}"
         f.seek(0)
         magic = f.read(8)
         if magic != b"\x89MCAP0\r\n":
             raise ValueError(f"{path} is not an MCAP file")
         f.seek(0)
         report.truncated = True
-        log.warning("%s has no valid summary (%s): reading complete chunks only", path, first)
+        log.warning("%s has no valid summary or a damaged chunk (%s): reading complete chunks only",
+                    path, first)
         wanted = set(topics) if topics else None
         try:
             for rec in _records(NonSeekingReader(f).iter_messages(log_time_order=False)):
                 if wanted is None or rec.topic in wanted:
+                    # Both readers go in file order: what the indexed one already gave, before
+                    # it met the damage, is not given again.
+                    if done:
+                        done -= 1
+                        continue
                     yield rec
-        except (McapError, EOFError, ValueError, struct.error) as exc:
-            report.error = str(exc) or type(exc).__name__
+        except Exception as exc:  # noqa: BLE001 - a cut or damaged file raises many kinds
+            report.error = f"{type(exc).__name__}: {exc}"
 
 
 def recover(src: str | Path, dst: str | Path) -> tuple[int, ReadReport]:

@@ -100,6 +100,21 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
                 sample_t_ns=[int(x) for x in t], filtered_kg=[float(x) for x in filt],
                 detector=[float(x) for x in det], transients_t_ns=[int(x) for x in tr]))
 
+    reported = {"samples_not_finite": 0, "gaps": 0, "stray_tags": 0, "late_tags": 0}
+
+    def count_rejections() -> None:
+        # The core counts what it rejects (NaN/inf samples, time gaps or steps backwards, tags
+        # with no cow); the health counters carry the increments.
+        seg = stream.segmenter
+        if seg is None:
+            return
+        now = {"samples_not_finite": seg.n_nonfinite, "gaps": seg.n_gaps,
+               "stray_tags": seg.n_stray_tags, "late_tags": seg.n_late_tags}
+        for name, n in now.items():
+            if n > reported[name]:
+                health.count(name, n - reported[name])
+                reported[name] = n
+
     def handle(msg: m.Message) -> None:
         nonlocal expected_index
         if isinstance(msg, m.SampleBatch):
@@ -113,6 +128,7 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         elif isinstance(msg, m.TagRead):
             health.count("tags_in")
             emit(stream.tag(msg.t_ns, msg.tag))
+        count_rejections()
 
     health.set("ok", "waiting for samples")
     try:
