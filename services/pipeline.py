@@ -307,7 +307,7 @@ def process_events(events: Iterable[RawEvent], settings: Settings,
         if isinstance(msg, m.SampleBatch):
             yield from weighed(stream.samples(np.asarray(msg.sample_t_ns, dtype=np.int64),
                                               np.asarray(msg.force_kg, dtype=np.float64),
-                                              msg.rate_hz))
+                                              m.batch_rate_hz(msg)))
         elif isinstance(msg, m.TagRead):
             yield from weighed(stream.tag(msg.t_ns, msg.tag))
     yield from weighed(stream.flush())

@@ -80,6 +80,37 @@ class SampleBatch(Message, frozen=True, kw_only=True):
             raise ValueError(f"rate_hz must be finite and > 0, not {self.rate_hz}")
 
 
+def batch_rate_hz(batch: SampleBatch, tolerance: float = 0.1) -> float:
+    """The sample rate a batch shows, Hz: its timestamps' median step, else its ``rate_hz``.
+
+    A scale can send at another rate than it is configured for (an indicator set to 200 Hz
+    behind a configuration that says 100 Hz): the segmenter's windows are designed from the
+    rate, so it must be the one the samples have. The declared rate is kept when the
+    timestamps agree with it within ``tolerance`` (relative) or are too few to say (fewer
+    than 4 positive steps).
+
+    Parameters
+    ----------
+    batch : SampleBatch
+        The batch.
+    tolerance : float
+        Relative disagreement tolerated, > 0.
+
+    Returns
+    -------
+    float
+        Rate in Hz, finite and > 0.
+    """
+    if not tolerance > 0:
+        raise ValueError(f"tolerance must be > 0, not {tolerance}")
+    t = batch.sample_t_ns
+    steps = sorted(b - a for a, b in zip(t, t[1:], strict=False) if b > a)
+    if len(steps) < 4:
+        return batch.rate_hz
+    seen = 1e9 / steps[len(steps) // 2]
+    return batch.rate_hz if abs(seen / batch.rate_hz - 1) <= tolerance else seen
+
+
 FLAG_MOTION = 1
 FLAG_OVERLOAD = 2
 FLAG_NET = 4

@@ -431,3 +431,43 @@ def test_acquire_publisher_drops_and_counts_samples_going_back_in_time(hub_endpo
     assert times == sorted(times)
     index = [b.first_index for b in received]
     assert index == [0, 50, 100]
+
+
+@pytest.mark.parametrize("declared_hz", [200.0, 100.0])
+def test_a_scale_at_twice_the_configured_rate_is_segmented_at_the_rate_it_has(declared_hz):
+    # The indicator sends 200 Hz; its batches say 200 Hz (acquire measured it) or still the
+    # configured 100 Hz. Either way the segmenter must work at the rate the timestamps show.
+    (sess,) = list(sim_sessions(SEED, 6, 1, 200.0, 1_700_000_000 * 10**9))
+    true_kg = {c.tag: c.weight_kg for c in sess.cows}
+    events: list[tuple[str, m.Message]] = []
+    index = 0
+    for ev in sources.session_events(sess, 40):
+        if isinstance(ev, sources.TagEvent):
+            events.append(("tag", m.TagRead(seq=0, t_ns=ev.t_ns, scale=SCALE, tag=ev.tag)))
+        else:
+            events.append(("samples", m.SampleBatch(
+                seq=0, t_ns=int(ev.t_ns[0]), scale=SCALE, rate_hz=declared_hz,
+                sample_t_ns=ev.t_ns.tolist(), force_kg=ev.force_kg.tolist(), first_index=index)))
+            index += len(ev.t_ns)
+    assert m.batch_rate_hz(events[-1][1] if events[-1][0] == "samples" else events[-2][1]) == 200.0
+    results = list(process_events(events, Settings(), reference_herd(SEED, 6).get))
+    weighed = {r.crossing.tag: r.weight_kg for r in results if r.weight_kg is not None}
+    # At the declared 100 Hz the segmenter weighed 2 of these 6 cows; at the seen rate, 4.
+    assert len(weighed) >= 4, results
+    for tag, kg in weighed.items():
+        assert abs(kg / true_kg[tag] - 1) < 0.03, (tag, kg, true_kg[tag])
+
+
+def test_batch_rate_is_the_declared_one_when_the_timestamps_agree_or_are_too_few():
+    t0 = 10**18
+
+    def batch(rate, step_ns, n):
+        return m.SampleBatch(seq=0, t_ns=t0, scale=SCALE, rate_hz=rate,
+                             sample_t_ns=[t0 + k * step_ns for k in range(n)], force_kg=[1.0] * n)
+
+    assert m.batch_rate_hz(batch(100.0, 10_300_000, 20)) == 100.0
+    assert m.batch_rate_hz(batch(100.0, 5_000_000, 20)) == 200.0
+    assert m.batch_rate_hz(batch(100.0, 5_000_000, 3)) == 100.0
+    assert m.batch_rate_hz(batch(100.0, 0, 20)) == 100.0
+    with pytest.raises(ValueError, match="tolerance"):
+        m.batch_rate_hz(batch(100.0, 1, 20), tolerance=0)

@@ -23,8 +23,12 @@ from pathlib import Path
 import psutil
 import pytest
 
+from services.acquire import sources
 from services.acquire.sources import sim_sessions
+from services.pipeline import process_events
+from shared import bus
 from shared import messages as m
+from shared.config import BusSettings, Settings
 from shared.keys import KEYS
 from shared.recording import read_records
 
@@ -178,3 +182,146 @@ def test_kill_9_a_service_during_a_session(tmp_path, hub_endpoint, victim):
     assert max(missing) < resume, "samples after the resume point are missing"
     assert set(range(resume, n)) <= set(index)
     assert min(missing) > 0, "the first run's samples are missing"
+
+
+class _Bus:
+    """A router of the test's own, and services as child processes logging to files."""
+
+    def __init__(self, folder: Path, hub: str) -> None:
+        self.folder, self.hub = folder, hub
+        self.router = self.open_router()
+        self.procs: dict[str, subprocess.Popen] = {}
+        self._logs: list = []
+
+    def open_router(self):
+        return bus.open_session(BusSettings(mode="router", listen=(self.hub,), connect=()))
+
+    def start(self, name: str, *extra: str) -> subprocess.Popen:
+        argv = [sys.executable, "-m", f"services.{name}", "--connect", self.hub,
+                "--listen", "tcp/127.0.0.1:0", "--data-dir", str(self.folder / "data"), *extra]
+        log = open(self.folder / f"{name}.log", "w")  # noqa: SIM115 - closed in close()
+        self._logs.append(log)
+        p = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                             cwd=ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        self.procs[name] = p
+        return p
+
+    def log(self, name: str) -> str:
+        return (self.folder / f"{name}.log").read_text()
+
+    def close(self) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in self.procs.values():
+            try:
+                p.wait(30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        for f in self._logs:
+            f.close()
+        self.router.close()
+
+
+@pytest.fixture
+def system(tmp_path, hub_endpoint):
+    s = _Bus(tmp_path, hub_endpoint)
+    yield s
+    s.close()
+
+
+def _collect(session, key: str, kind, into: list):
+    return bus.subscribe(session, key, kind, lambda k, msg: into.append(msg))
+
+
+def _healthy(session, names: set[str], timeout_s: float) -> None:
+    seen: set[str] = set()
+    sub = bus.subscribe(session, KEYS["health"].expr(FARM, SCALE, service="*"), m.Health,
+                        lambda k, h: seen.add(h.service))
+    try:
+        _wait(lambda: names <= seen, timeout_s, f"health of {sorted(names - seen)}")
+    finally:
+        sub.undeclare()
+
+
+def test_router_restart_the_pipeline_resumes_by_itself(system):
+    for name in ("store", "estimate", "segment"):
+        system.start(name)
+    _healthy(system.router, {"store", "estimate", "segment"}, 60)
+    system.start("acquire", "--speed", "20", "--seed", str(SEED), "--cows", str(COWS),
+                 "--groups", "4")
+    weights_before: list[m.Weight] = []
+    sub = _collect(system.router, KEYS["weights"].expr(FARM, SCALE), m.Weight, weights_before)
+    _wait(lambda: len(weights_before) >= 2, 120, "weights through the first router")
+    sub.undeclare()
+    system.router.close()
+    time.sleep(1.0)  # the router is down for a moment: services retry their connect endpoint
+    system.router = system.open_router()
+    weights_after: list[m.Weight] = []
+    sub = _collect(system.router, KEYS["weights"].expr(FARM, SCALE), m.Weight, weights_after)
+    _wait(lambda: len(weights_after) >= 3 or system.procs["acquire"].poll() is not None, 120,
+          "weights through the restarted router")
+    assert len(weights_after) >= 3, (system.log("segment")[-2000:], system.log("acquire")[-2000:])
+    last_before = max(w.t_ns for w in weights_before)
+    assert all(w.t_ns > last_before for w in weights_after)
+    sub.undeclare()
+    for name in ("store", "estimate", "segment", "acquire"):
+        assert system.procs[name].poll() in (None, 0), system.log(name)[-2000:]
+
+
+def test_publisher_at_twice_the_configured_rate(system):
+    # An indicator sending 200 Hz whose batches still say the configured 100 Hz.
+    for name in ("estimate", "segment"):
+        system.start(name)
+    _healthy(system.router, {"estimate", "segment"}, 60)
+    (sess,) = list(sim_sessions(SEED, 6, 1, 200.0, time.time_ns()))
+    true_kg = {c.tag: c.weight_kg for c in sess.cows}
+    weights: list[m.Weight] = []
+    sub = _collect(system.router, KEYS["weights"].expr(FARM, SCALE), m.Weight, weights)
+    health: list[m.Health] = []
+    hsub = _collect(system.router, KEYS["health"].expr(FARM, SCALE, service="segment"), m.Health, health)
+    pub_s = bus.open_session(BusSettings(connect=(system.hub,), listen=("tcp/127.0.0.1:0",)))
+    try:
+        samples = bus.Publisher(pub_s, KEYS["samples"].expr(FARM, SCALE), cache=0)
+        tags = bus.Publisher(pub_s, KEYS["tags"].expr(FARM, SCALE), cache=0)
+        assert samples.wait_matching(30)
+        for kind, msg in _batches(sess, 100.0):
+            if kind == "tag":
+                tags.put(msg)
+            else:
+                samples.put(msg)
+                time.sleep(0.002)  # a paced source: the segment's inbox is bounded
+        system.procs["segment"].send_signal(signal.SIGTERM)  # closes the open crossing
+        assert system.procs["segment"].wait(30) == 0, system.log("segment")[-2000:]
+        _wait(lambda: any(h.detail == "stopped" for h in health), 30, "segment to stop")
+        _wait(lambda: len(weights) >= 4, 30, "the weights")
+    finally:
+        sub.undeclare()
+        hsub.undeclare()
+        pub_s.close()
+    assert "samples declared at 100 Hz arrive at 200 Hz" in system.log("segment")
+    assert max(h.counters.get("rate_mismatch", 0) for h in health) == 1
+    # The live segmenter at the rate it saw weighs exactly what the offline pipeline weighs
+    # from batches that declare the true 200 Hz.
+    offline = process_events(_batches(sess, 200.0), Settings(), lambda tag: None)
+    expected = {(r.crossing.tag, round(r.weight_kg, 6)) for r in offline if r.weight_kg is not None}
+    weighed = {(w.tag, round(w.weight_kg, 6)) for w in weights if w.weight_kg is not None}
+    assert len(expected) >= 3
+    assert weighed == expected
+    for tag, kg in weighed:
+        assert abs(kg / true_kg[tag] - 1) < 0.03, (tag, kg)
+
+
+def _batches(sess, declared_hz: float) -> list[tuple[str, m.Message]]:
+    out: list[tuple[str, m.Message]] = []
+    index = 0
+    for ev in sources.session_events(sess, 40):
+        if isinstance(ev, sources.TagEvent):
+            out.append(("tag", m.TagRead(seq=0, t_ns=ev.t_ns, scale=SCALE, tag=ev.tag)))
+        else:
+            out.append(("samples", m.SampleBatch(
+                seq=0, t_ns=int(ev.t_ns[0]), scale=SCALE, rate_hz=declared_hz,
+                sample_t_ns=ev.t_ns.tolist(), force_kg=ev.force_kg.tolist(), first_index=index)))
+            index += len(ev.t_ns)
+    return out

@@ -123,8 +123,14 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
                 log.warning("sample gap: expected index %d, got %d", expected_index, msg.first_index)
             expected_index = msg.first_index + len(msg.force_kg)
             health.count("samples_in", len(msg.force_kg))
+            # The rate the timestamps show, not only the declared one (shared with process).
+            rate = m.batch_rate_hz(msg)
+            if rate != msg.rate_hz and stream.segmenter is None:
+                health.count("rate_mismatch")
+                log.warning("samples declared at %g Hz arrive at %.4g Hz: segmenting at %.4g Hz",
+                            msg.rate_hz, rate, rate)
             emit(stream.samples(np.asarray(msg.sample_t_ns, dtype=np.int64),
-                                np.asarray(msg.force_kg, dtype=np.float64), msg.rate_hz))
+                                np.asarray(msg.force_kg, dtype=np.float64), rate))
         elif isinstance(msg, m.TagRead):
             health.count("tags_in")
             emit(stream.tag(msg.t_ns, msg.tag))
