@@ -39,6 +39,8 @@ large as the leg steps and overlap stages ("1+1", "1+2") can weigh like the cow:
 
 - crowded sections keep only the rightmost ``min_alone_s - 2 * edge_guard_s`` of the core;
 - two acceptable plateaus with a two-cow load between them mean a missed read: not weighed;
+  so do, under one read, two full-weight plateaus with a one-pair stage between them (a lone
+  cow walks "1" - "2" - "1");
 - no reference weight: a lone pass takes its highest long plateau; a crowded one is not
   weighed ("unweighable", with the reason) rather than guessed;
 - no acceptable subsection: "unweighable", empty samples, the reason names the closest one;
@@ -1071,6 +1073,12 @@ class Segmenter:
                           + ", ".join(f"{s.mean_kg:.0f}" for s in ok)
                           + " kg) separated by two cows on the platform: the section holds two "
                           "cows (missed tag read?); not weighed rather than risk the wrong cow")
+        if not crowded and self._two_full_plateaus(mine, ref if ref is not None
+                                                   else max(s.mean_kg for s in ok)):
+            return None, ("one tag read but two full-weight plateaus with one pair of legs "
+                          "between them: a lone cow has one \"2\" stage, so a second cow "
+                          "crossed (missed tag read?); not weighed rather than risk the "
+                          "wrong cow")
         if ref is not None:
             chosen = ok[-1]  # §5.2: several match -> the rightmost is stage "2"
             return chosen, (f"rightmost of {len(ok)} subsection(s) >= {p.min_alone_s} s matching "
@@ -1092,6 +1100,29 @@ class Segmenter:
                       f"plateau(s) >= {p.min_alone_s} s ("
                       + ", ".join(f"{s.mean_kg:.0f}" for s in ok)
                       + " kg) cannot be told from overlap stages")
+
+    def _two_full_plateaus(self, mine: list[Subsection], level: float) -> bool:
+        """True if two stretches weigh like a whole cow with a one-pair stage between.
+
+        A full-weight plateau is a subsection whose mean is at least 0.85 x ``level`` over
+        a core of at least ``min_alone_s / 2``; a one-pair stage ("1") weighs under
+        0.75 x ``level`` (a pair carries about half of her).  A lone cow walks "1" - "2" -
+        "1" (standing still keeps her in "2"), so "2" - "1" - "2" under one read is two
+        cows, whichever of them the read belongs to.
+        """
+        state = 0  # 0: nothing yet, 1: a full plateau seen, 2: then a one-pair stage
+        for s in mine:
+            if not math.isfinite(s.mean_kg):
+                continue
+            full = (s.mean_kg >= 0.85 * level
+                    and s.core_end - s.core_start >= self.cost.min_len // 2)
+            if full and state == 2:
+                return True
+            if full:
+                state = 1
+            elif state == 1 and s.mean_kg < 0.75 * level:
+                state = 2
+        return False
 
     @staticmethod
     def _overlap_between(mine: list[Subsection], ok: list[Subsection]) -> bool:

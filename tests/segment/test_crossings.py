@@ -537,3 +537,23 @@ def test_slow_cow_gradual_step_off_is_found_by_the_slow_search(seed, tag):
     assert any(lo - tol <= a and b <= hi + tol for lo, hi in cow.alone_full_s), (a, b)
     assert abs(c.samples_kg.mean() - cow.weight_kg) < 0.01 * cow.weight_kg
     assert weigh(slow_detector_s=0.0).status == "unweighable"
+
+
+def test_missed_read_of_the_next_cow_does_not_give_her_plateau_to_the_first():
+    # "2" - "1" - "1+1" - "1" - "2" under A's one read (B's tag was not read): B's "2"
+    # is the rightmost plateau within 10 % of A's reference; it used to be published as
+    # A's weight (633 kg for a 600 kg cow). A lone cow has one "2": not weighed.
+    sc = Scene(24, seed=34)
+    sc.walk("A", 600.0, 2.0, 0.45)
+    sc.walk("B", 660.0, 2.0 + (PLATFORM_M + 0.3) / 0.45, 0.45, read=False)
+    out, _ = run(sc)
+    assert [c.tag for c in out] == ["A"]
+    assert out[0].status == "unweighable" and "two full-weight plateaus" in out[0].reason
+    assert out[0].samples_kg.size == 0
+    # with both reads, each cow gets her own plateau
+    sc = Scene(24, seed=34)
+    sc.walk("A", 600.0, 2.0, 0.45)
+    sc.walk("B", 660.0, 2.0 + (PLATFORM_M + 0.3) / 0.45, 0.45)
+    out, _ = run(sc)
+    assert [c.status for c in out] == ["ok", "ok"], [c.reason for c in out]
+    assert all(inside(c, sc.alone(i)) for i, c in enumerate(out))
