@@ -16,8 +16,12 @@ Prints, over the sessions of ``--seeds`` (keep >= 1000: seeds 0-99 are for devel
   crossings inside a true interval; and the same for every weighed tagged crossing against
   the tagged cow's weight, inside or not (what the estimate service would report).
 
+- why not weighed: the unweighable crossings of cows that could have been weighed (alone
+  >= min_alone_s), counted by the rule that refused them (first words of the reason).
+
 Reference weights are the true weights times (1 + N(0, 2 %)) (earlier days' weighings),
-and ``--no-ref`` of the cows have none (new cows).
+and ``--no-ref`` of the cows have none (new cows).  ``--physics alt`` runs the differently
+tuned simulator of ``walkweigh evaluate --physics alt`` (noise, platform, gait).
 
 Example: ``python benchmarks/segmentation.py --seeds 1000-1019``
 """
@@ -30,6 +34,7 @@ import time
 import numpy as np
 
 from services.acquire.simulator import SimParams, simulate_session
+from services.evaluation import ALT_PHYSICS
 from services.segment.crossings import Segmenter, SegmenterParams
 
 
@@ -44,9 +49,20 @@ def parse_seeds(text: str) -> list[int]:
     return out
 
 
+def _why(reason: str) -> str:
+    """The refusing rule of an unweighable crossing, from its reason text."""
+    for key in ("not one plateau", "runs past the next cow's read", "next cow's read",
+                "two full-weight plateaus", "separated by two cows", "no reference",
+                "step-on was not seen", "pair of legs", "no subsection", "no tag"):
+        if key in reason:
+            return key
+    return reason.split(";")[0][:40]
+
+
 def run_session(seed, args, seg_kw):
-    sim = SimParams(rate_hz=args.rate, **{k: float(v) for k, v in
-                                          (a.split("=", 1) for a in args.sim)})
+    phys = dict(ALT_PHYSICS) if getattr(args, "physics", "default") == "alt" else {}
+    phys.update({k: float(v) for k, v in (a.split("=", 1) for a in args.sim)})
+    sim = SimParams(rate_hz=args.rate, **phys)
     s = simulate_session(seed, n_cows=args.cows, params=sim)
     rng = np.random.default_rng(10_000 + seed)
     refs = {}
@@ -122,6 +138,9 @@ def score(s, out, min_alone_s, m):
         elif max(hi - lo for lo, hi in cow.alone_full_s) >= min_alone_s:
             m["weighable"] += 1
             m["weighable_weighed"] += bool(weighed_me)
+            if mine and not weighed_me:
+                why = _why(mine[0].reason)
+                m["why"][why] = m["why"].get(why, 0) + 1
 
 
 def main() -> None:
@@ -136,6 +155,8 @@ def main() -> None:
                     help="transient search: thesis sliding DFT or mean-shift change points")
     ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                     help="any other SegmenterParams field (float), e.g. merge_rel=0.05")
+    ap.add_argument("--physics", choices=("default", "alt"), default="default",
+                    help="alt: the differently tuned simulator of walkweigh evaluate")
     ap.add_argument("--sim", action="append", default=[], metavar="NAME=VALUE",
                     help="SimParams field (float) to perturb the physics, e.g. noise_kg=3")
     args = ap.parse_args()
@@ -149,7 +170,7 @@ def main() -> None:
     m = {k: 0 for k in ("weighed_crossings", "inside_any", "inside_own", "tagged_weighed",
                         "untagged_weighed", "tag_correct", "cows", "found", "unweighable_true",
                         "unweighable_flagged", "weighable", "weighable_weighed")}
-    m.update(start_err_ms=[], end_err_ms=[], weight_err=[], tagged_err=[])
+    m.update(start_err_ms=[], end_err_ms=[], weight_err=[], tagged_err=[], why={})
     seeds = parse_seeds(args.seeds)
     tic = time.perf_counter()
     n_samples = 0
@@ -166,7 +187,8 @@ def main() -> None:
         v = np.asarray(m[name]) * scale
         return " ".join(f"p{int(x)}={np.percentile(v, x):.1f}{unit}" for x in qs) if v.size else "n/a"
 
-    print(f"seeds {args.seeds} ({len(seeds)} sessions x {args.cows} cows), rate {args.rate:g} Hz, "
+    print(f"seeds {args.seeds} ({len(seeds)} sessions x {args.cows} cows), {args.physics} "
+          f"physics, rate {args.rate:g} Hz, "
           f"filter {p.filter_window_s} s, {p.search} detector {p.detector_s} s, "
           f"min_alone {p.min_alone_s} s")
     print(f"inside own alone interval : {share('inside_own', 'tagged_weighed')}")
@@ -183,7 +205,9 @@ def main() -> None:
     print(f"weight error, every weighed tagged crossing vs that cow: "
           f"{q('tagged_err', (50, 95, 99), scale=100, unit=' %')} "
           f"max={100 * te.max() if te.size else float('nan'):.1f} %, "
-          f"> 2 %: {int((te > 0.02).sum())}/{te.size}")
+          f"> 2 %: {int((te > 0.02).sum())}/{te.size}, > 3 %: {int((te > 0.03).sum())}")
+    print("why weighable cows were not weighed: " + (", ".join(
+        f"{k}: {v}" for k, v in sorted(m["why"].items(), key=lambda kv: -kv[1])) or "-"))
     print(f"speed: {n_samples / toc:,.0f} samples/s ({n_samples} samples in {toc:.1f} s)")
 
 
