@@ -138,16 +138,18 @@ def run(args: argparse.Namespace) -> int:
         a = np.asarray(series[n])
         run_ = a[a[:, 0] >= min(args.warmup, a[-1, 0] / 2)]
         half = a[a[:, 1] >= a[-1, 1] / 2]
+        last = a[a[:, 1] >= a[-1, 1] * 3 / 4]
         rows.append([n, run_[0, 2], a[:, 2].max(), a[-1, 2], _slope(run_[:, 1], run_[:, 2]),
-                     _slope(half[:, 1], half[:, 2]), cpu[n]])
+                     _slope(half[:, 1], half[:, 2]), _slope(last[:, 1], last[:, 2]), cpu[n]])
     sim_h = series["store"][-1][1]
     print(f"\n{sim_h:.2f} simulated hours in {elapsed:.0f} s (speed {args.speed:g}); on the bus: "
           f"{counts['samples']} samples spanning {sim_seen_h:.2f} simulated hours, {counts['crossings']} "
           f"crossings, {counts['weights']} weights; recording {rec_mb:.0f} MB")
     print(f"\nRSS of each service (psutil, every {args.interval:g} s); start: after {args.warmup:g} s of "
-          "warm-up; slopes in MB per simulated hour, after the warm-up and over the second half:")
+          "warm-up; slopes in MB per simulated hour, after the warm-up, over the second half and over "
+          "the last quarter of the run:")
     print(table(rows, ["service", "start MB", "peak MB", "end MB", "slope MB/sim-h",
-                       "slope 2nd half", "CPU % of a core"]))
+                       "slope 2nd half", "slope last 1/4", "CPU % of a core"]))
     return 0
 
 
