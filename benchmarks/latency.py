@@ -618,9 +618,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         q.add_argument("--size", type=int, required=True)
         q.add_argument("--out")
         q.add_argument("--publisher", default="advanced")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in ("hop", "live", "all", "_hop-pub", "_hop-sub", "-h", "--help"):
+        argv = ["all", *argv]  # flags without a command: both measurements
     args = p.parse_args(argv)
-    if args.cmd is None:
-        args = p.parse_args(["all", *(argv or sys.argv[1:])])
     if args.cmd == "_hop-pub":
         return hop_pub(args)
     if args.cmd == "_hop-sub":
