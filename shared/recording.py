@@ -132,6 +132,16 @@ class McapWriter:
         self._writer.finish()
         self._stream.close()
 
+    def abandon(self) -> None:
+        """Close the file without its summary (after a write error): complete chunks stay readable."""
+        if self._stream.closed:
+            return
+        try:
+            self._stream.close()
+        except OSError:
+            # The buffered tail could not be written either: what reached the disk stays.
+            pass
+
     def __enter__(self) -> McapWriter:
         return self
 
@@ -158,13 +168,22 @@ class RotatingRecorder:
         Close the open chunk at least this often.
     clock : callable
         Monotonic time in seconds (injectable for tests).
+    retry_s : float
+        After a write error (disk full, I/O error), try a new file this often.
+
+    Notes
+    -----
+    A write error never propagates: the recorder logs it at ERROR once, abandons the file (its
+    complete chunks stay readable; a file left with none is removed), drops and counts the
+    messages (``dropped``, reason in ``error``) and tries a new file every ``retry_s``, so a
+    full disk does not crash the service that records.
     """
 
     def __init__(self, folder: Path, prefix: str, rotate_s: float = 3600.0,
                  rotate_bytes: int = 512 * 2**20, flush_s: float = 1.0,
-                 clock: Callable[[], float] = time.monotonic) -> None:
-        if rotate_s <= 0 or rotate_bytes <= 0 or flush_s <= 0:
-            raise ValueError("rotate_s, rotate_bytes and flush_s must be > 0")
+                 clock: Callable[[], float] = time.monotonic, retry_s: float = 5.0) -> None:
+        if rotate_s <= 0 or rotate_bytes <= 0 or flush_s <= 0 or retry_s <= 0:
+            raise ValueError("rotate_s, rotate_bytes, flush_s and retry_s must be > 0")
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.prefix = prefix
@@ -176,6 +195,12 @@ class RotatingRecorder:
         self._opened = 0.0
         self._flushed = 0.0
         self.files: list[Path] = []
+        self.retry_s = retry_s
+        self._retry_at: float | None = None
+        #: Messages not recorded because writing failed.
+        self.dropped = 0
+        #: The last write error ("" when none).
+        self.error = ""
 
     def _new_file(self) -> McapWriter:
         stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
@@ -195,30 +220,78 @@ class RotatingRecorder:
         return self._writer.path if self._writer else None
 
     def write(self, topic: str, schema: str, data: bytes, log_time_ns: int, publish_time_ns: int,
-              sequence: int = 0) -> None:
-        """Append one message, rotating first if the current file is old or large enough."""
+              sequence: int = 0) -> bool:
+        """Append one message, rotating first if the current file is old or large enough.
+
+        Returns
+        -------
+        bool
+            False if it was dropped (writing failed now or recently; see the class notes).
+        """
         now = self._clock()
-        if self._writer is not None and (
-            now - self._opened >= self.rotate_s or self._writer.size_bytes() >= self.rotate_bytes
-        ):
-            self._writer.close()
-            self._writer = None
-        if self._writer is None:
-            self._writer = self._new_file()
-        self._writer.write(topic, schema, data, log_time_ns, publish_time_ns, sequence)
+        if self._retry_at is not None:
+            if now < self._retry_at:
+                self.dropped += 1
+                return False
+            self._retry_at = None
+        try:
+            if self._writer is not None and (
+                now - self._opened >= self.rotate_s or self._writer.size_bytes() >= self.rotate_bytes
+            ):
+                self._writer.close()
+                self._writer = None
+            if self._writer is None:
+                self._writer = self._new_file()
+            self._writer.write(topic, schema, data, log_time_ns, publish_time_ns, sequence)
+        except OSError as exc:
+            self._fail(exc, now)
+            self.dropped += 1
+            return False
         self.tick(now)
+        return self._retry_at is None
+
+    def _fail(self, exc: OSError, now: float) -> None:
+        if not self.error:
+            log.error("recording to %s failed: %s; messages are dropped (counted) and a new file "
+                      "is tried every %g s", self.folder, exc, self.retry_s)
+        self.error = str(exc)
+        self._retry_at = now + self.retry_s
+        writer, self._writer = self._writer, None
+        if writer is None:
+            return
+        writer.abandon()
+        try:
+            # A file that holds no complete chunk is noise: remove it.
+            if next(read_records(writer.path), None) is None:
+                writer.path.unlink(missing_ok=True)
+                self.files.remove(writer.path)
+        except (OSError, ValueError):
+            writer.path.unlink(missing_ok=True)
+            if writer.path in self.files:
+                self.files.remove(writer.path)
 
     def tick(self, now: float | None = None) -> None:
         """Flush if the last flush is older than ``flush_s`` (call this from a timer too)."""
         now = self._clock() if now is None else now
         if self._writer is not None and now - self._flushed >= self.flush_s:
-            self._writer.flush()
+            try:
+                self._writer.flush()
+            except OSError as exc:
+                self._fail(exc, now)
+                return
             self._flushed = now
+            if self.error:
+                log.info("recording to %s works again (%d messages were dropped)",
+                         self._writer.path, self.dropped)
+                self.error = ""
 
     def close(self) -> None:
         """Finish the current file."""
         if self._writer is not None:
-            self._writer.close()
+            try:
+                self._writer.close()
+            except OSError as exc:
+                self._fail(exc, self._clock())
             self._writer = None
 
 

@@ -325,3 +325,109 @@ def _batches(sess, declared_hz: float) -> list[tuple[str, m.Message]]:
                 sample_t_ns=ev.t_ns.tolist(), force_kg=ev.force_kg.tolist(), first_index=index)))
             index += len(ev.t_ns)
     return out
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 2 MB filesystem (tmpfs, mounted as root), unmounted afterwards."""
+    mnt = tmp_path / "small"
+    mnt.mkdir()
+    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(mnt)], check=True,
+                   capture_output=True)
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], check=False, capture_output=True)
+
+
+def test_disk_full_under_the_store(system, small_disk):
+    import numpy as np
+
+    store = system.start("store", "--data-dir", str(small_disk))
+    _wait(lambda: bus.query(system.router, KEYS["herd_latest"].expr(FARM), m.HerdLatest, 0.5)
+          is not None, 60, "the store's queryables")
+    pub_s = bus.open_session(BusSettings(connect=(system.hub,), listen=("tcp/127.0.0.1:0",)))
+    rng = np.random.default_rng(1)
+    sent = 0
+    try:
+        samples = bus.Publisher(pub_s, KEYS["samples"].expr(FARM, SCALE), cache=0)
+        assert samples.wait_matching(30)
+        t0 = time.time_ns()
+        # Noise compresses badly: about 5 MB of zstd chunks for a 2 MB disk.
+        for i in range(600):
+            t = t0 + i * 10 * 10**9
+            samples.put(m.SampleBatch(seq=samples.next_seq(), t_ns=t, scale=SCALE, rate_hz=100.0,
+                                      sample_t_ns=[t + k * 10**7 for k in range(1000)],
+                                      force_kg=(600 + rng.standard_normal(1000)).tolist(),
+                                      first_index=1000 * i))
+            sent += 1
+            time.sleep(0.01)
+            if i % 20 == 0 and "No space left" in system.log("store"):
+                break
+        _wait(lambda: "No space left" in system.log("store") or store.poll() is not None, 60,
+              "the store to meet the full disk")
+        time.sleep(1.0)
+        # It is still up and answering; sent on a full disk, these are dropped, not a crash.
+        for _ in range(20):
+            t = time.time_ns()
+            samples.put(m.SampleBatch(seq=samples.next_seq(), t_ns=t, scale=SCALE, rate_hz=100.0,
+                                      sample_t_ns=[t], force_kg=[600.0], first_index=10**7))
+        time.sleep(1.0)
+        assert store.poll() is None, system.log("store")[-3000:]
+        assert bus.query(system.router, KEYS["herd_latest"].expr(FARM), m.HerdLatest, 5.0) is not None
+    finally:
+        pub_s.close()
+    log = system.log("store")
+    assert "ERROR" in log and "No space left" in log, log[-3000:]
+    assert "Traceback" not in log, log[-3000:]
+    # What was written before the disk filled is readable.
+    recorded = []
+    for path in sorted((small_disk / "recordings").glob("*.mcap")):
+        recorded += [r.decode() for r in read_records(path) if r.schema == m.SampleBatch.SCHEMA]
+    assert recorded, "nothing readable"
+    assert len(recorded) < sent
+    index = [b.first_index for b in recorded]
+    assert len(set(index)) == len(index)
+    assert index == sorted(index)
+
+
+def test_recorder_on_a_full_disk_drops_counts_and_resumes_when_space_returns(small_disk):
+    import numpy as np
+
+    from shared.recording import RotatingRecorder
+
+    now = [0.0]
+    rec = RotatingRecorder(small_disk / "recordings", "s", flush_s=0.5, retry_s=5.0,
+                           clock=lambda: now[0])
+    rng = np.random.default_rng(2)
+    filler = small_disk / "filler"
+    filler.write_bytes(rng.bytes(1_500_000))
+    topic = KEYS["samples"].expr(FARM, SCALE)
+    written = []
+    i = 0
+    while rec.error == "" and i < 2000:
+        b = m.SampleBatch(seq=i, t_ns=i, scale=SCALE, rate_hz=100.0, sample_t_ns=list(range(200)),
+                          force_kg=rng.standard_normal(200).tolist(), first_index=200 * i)
+        if rec.write(topic, b.SCHEMA, m.encode(b), i, i, i):
+            written.append(i)
+        now[0] += 0.1
+        i += 1
+    assert "No space left" in rec.error
+    before = rec.dropped
+    assert not rec.write(topic, b.SCHEMA, m.encode(b), i, i, i)  # within retry_s: dropped
+    assert rec.dropped == before + 1
+    filler.unlink()
+    now[0] += 5.0
+    b = m.SampleBatch(seq=i, t_ns=i, scale=SCALE, rate_hz=100.0, sample_t_ns=[1], force_kg=[1.0],
+                      first_index=10**6)
+    assert rec.write(topic, b.SCHEMA, m.encode(b), i, i, i)
+    now[0] += 1.0
+    rec.tick()
+    assert rec.error == ""
+    rec.close()
+    assert len(rec.files) >= 1
+    got = [r.decode().seq for f in rec.files for r in read_records(f)]
+    assert got == sorted(set(got))
+    assert got[-1] == i
+    assert set(got) <= set(written) | {i}
+    assert len(got) >= 1
