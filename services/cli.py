@@ -31,13 +31,18 @@ def _service(name: str) -> tuple[Callable[[argparse.ArgumentParser], None], Call
     return s.add_args, s.run
 
 
-def _add_service_parsers(sub: argparse._SubParsersAction) -> None:
-    for name, helptext in (
-        ("acquire", "read the scale and the RFID reader (or the simulator) and publish"),
-        ("segment", "find crossings in the force signal (thesis ch. 5)"),
-        ("estimate", "weigh each crossing (thesis ch. 6)"),
-        ("store", "record everything to MCAP and weights to the database; answer queries"),
-    ):
+_SERVICES = (
+    ("acquire", "read the scale and the RFID reader (or the simulator) and publish"),
+    ("segment", "find crossings in the force signal (thesis ch. 5)"),
+    ("estimate", "weigh each crossing (thesis ch. 6)"),
+    ("store", "record everything to MCAP and weights to the database; answer queries"),
+)
+
+
+def _add_service_parsers(sub: argparse._SubParsersAction, only: str | None = None) -> None:
+    for name, helptext in _SERVICES:
+        if only is not None and name != only:
+            continue
         p = sub.add_parser(name, help=helptext, description=helptext)
         add_args, run = _service(name)
         add_args(p)
@@ -239,7 +244,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``walkweigh``; return the exit code."""
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in dict(_SERVICES):
+        # A service process needs only its own parser: building the others would import every
+        # service (the simulator's scipy, rerun) into each process, ~140 MB and 1.5 s apiece.
+        parser = argparse.ArgumentParser(prog="walkweigh")
+        _add_service_parsers(parser.add_subparsers(dest="command", required=True), only=argv[0])
+    else:
+        parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args, environ()) or 0)

@@ -187,6 +187,9 @@ class StoreSettings:
         Start a new MCAP file after this many MB.
     flush_s : float
         Close the open MCAP chunk at least this often, bounding what a crash loses.
+    all_scales : bool
+        Record every scale of the farm (one store for many scales; files per scale), not only
+        ``bus.scale``.
     """
 
     data_dir: str = "walkweigh-data"
@@ -194,6 +197,7 @@ class StoreSettings:
     rotate_s: float = 3600.0
     rotate_mb: float = 512.0
     flush_s: float = 1.0
+    all_scales: bool = False
 
     def database_path(self) -> str:
         """The database actually used."""

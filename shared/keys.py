@@ -98,6 +98,12 @@ def scale_prefix(farm: str, scale: str) -> str:
     return f"walkweigh/{farm}/{scale}/**"
 
 
+def farm_prefix(farm: str) -> str:
+    """Key expression matching every publication of every scale of a farm (a store of many)."""
+    _check_chunk("farm", farm)
+    return f"walkweigh/{farm}/*/**"
+
+
 def key_for_topic(topic: str) -> Key | None:
     """The topology entry a concrete key expression (an MCAP topic) belongs to, if any."""
     parts = topic.split("/")

@@ -32,7 +32,7 @@ from services.store.reports import CowReport, cow_report, history_message, lates
 from shared import bus
 from shared import messages as m
 from shared.config import Settings
-from shared.keys import KEYS, key_for_topic, scale_prefix
+from shared.keys import KEYS, farm_prefix, key_for_topic, scale_prefix
 from shared.recording import ReadReport, RotatingRecorder, read_records
 from shared.service import (
     Health,
@@ -144,8 +144,16 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
     n_seed = seed_seen(folder, seen)
     if n_seed:
         log.info("%d messages already recorded will not be recorded again", n_seed)
-    recorder = RotatingRecorder(folder, b.scale, rotate_s=st.rotate_s,
-                                rotate_bytes=int(st.rotate_mb * 2**20), flush_s=st.flush_s)
+    recorders: dict[str, RotatingRecorder] = {}
+
+    def recorder_for(scale: str) -> RotatingRecorder:
+        # One set of rotated files per scale, so a store serving many scales keeps them apart.
+        rec = recorders.get(scale)
+        if rec is None:
+            rec = recorders[scale] = RotatingRecorder(
+                folder, scale, rotate_s=st.rotate_s, rotate_bytes=int(st.rotate_mb * 2**20),
+                flush_s=st.flush_s)
+        return rec
     inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=100_000)
 
     def on_sample(sample: zenoh.Sample) -> None:
@@ -191,7 +199,8 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         q.reply(q.key_expr, m.encode(m.HerdLatest(
             seq=0, t_ns=time.time_ns(), cows=[latest_message(r) for r in herd])))
 
-    sub = bus.declare_subscriber(session, scale_prefix(b.farm, b.scale), on_sample, recover=True)
+    prefix = farm_prefix(b.farm) if st.all_scales else scale_prefix(b.farm, b.scale)
+    sub = bus.declare_subscriber(session, prefix, on_sample, recover=True)
     queryables = [
         session.declare_queryable(KEYS["reference"].expr(b.farm, tag="*"), on_reference),
         session.declare_queryable(KEYS["cow_history"].expr(b.farm, tag="*"), on_history),
@@ -213,6 +222,7 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         if not seen.add((topic, head.seq, head.t_ns)):
             health.count("duplicates_skipped")
             return
+        recorder = recorder_for(topic.split("/")[2])
         recorder.write(topic, key.message.SCHEMA, data, head.t_ns, head.t_ns, head.seq)
         health.count("recorded")
         if key.name == "weights":
@@ -232,14 +242,15 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
                 reports.invalidate(w.tag)
             health.count("weights_stored" if new else "weights_duplicate")
 
-    health.set("ok", f"recording to {folder}")
+    health.set("ok", f"recording {prefix} to {folder}")
     try:
         while not stop.is_set():
             try:
                 handle(*inbox.get(timeout=0.2))
             except queue.Empty:
                 pass
-            recorder.tick()
+            for recorder in recorders.values():
+                recorder.tick()
             health.tick()
         sub.undeclare()
         while True:
@@ -250,7 +261,8 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
     finally:
         for qbl in queryables:
             qbl.undeclare()
-        recorder.close()
+        for recorder in recorders.values():
+            recorder.close()
         db.close()
     return 0
 
