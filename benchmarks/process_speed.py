@@ -45,7 +45,7 @@ def make_day(path: Path, hours: float, seed: int, cows: int, milkings_per_day: i
             if offset + n > total:
                 break
             force[offset:offset + n] = sess.force_kg
-            tags += [(int(t0 + (offset / rate_hz + ts) * 1e9), tag) for ts, tag in zip(sess.tag_t_s, sess.tag_ids)]
+            tags += [(int(t0 + (offset / rate_hz + ts) * 1e9), tag) for ts, tag in zip(sess.tag_t_s, sess.tag_ids, strict=True)]
             crossings += len(sess.cows)
             offset += n + int(20 * rate_hz)
     t_ns = t0 + np.round(np.arange(total) * (1e9 / rate_hz)).astype(np.int64)

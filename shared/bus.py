@@ -28,9 +28,11 @@ def zenoh_config(bus: BusSettings) -> zenoh.Config:
 
     Peers find each other through the hub and link directly (each listens on its own loopback
     endpoint); a router does not relay between peers, so a peer that listens nowhere gets
-    nothing. Clients (``mode = "client"``) route everything through their router. Peers keep retrying their connect endpoints (a service started before its router waits
-    for it instead of failing), with a short retry period so a restarted router is found
-    again within about a second.
+    nothing. Clients (``mode = "client"``) route everything through their router.
+
+    Peers keep retrying their connect endpoints (a service started before its router waits for
+    it instead of failing), with a short retry period so a restarted router is found again
+    within about a second.
     """
     conf = zenoh.Config.from_file(bus.zenoh_config) if bus.zenoh_config else zenoh.Config()
     conf.insert_json5("mode", json.dumps(bus.mode))

@@ -38,7 +38,7 @@ def test_up_weighs_every_simulated_cow_and_records_everything(tmp_path, hub_endp
     con.close()
     assert len(rows) == len(printed)
     stored = {}
-    for tag, kg, status, _ in rows:
+    for tag, kg, _status, _ in rows:
         if kg is not None:
             stored.setdefault(tag, []).append(kg)
     for tag, kg in weighable.items():

@@ -13,7 +13,6 @@ import numpy as np
 from services.estimate import fuzzy, mlp
 from services.estimate.core import DEFAULT_METHOD, ESTIMATORS, WeightEstimate, estimate
 
-
 _SHIPPED_MLP = mlp.DEFAULT_MODEL_PATH
 _SHIPPED_FUZZY = fuzzy.TRAINED_DATABASE_PATH
 

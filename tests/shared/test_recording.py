@@ -1,7 +1,9 @@
 import json
 import os
+import struct
 
 import pytest
+from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from shared import messages as m
@@ -53,8 +55,8 @@ def test_killed_writer_loses_at_most_the_unflushed_part(tmp_path):
     data = path.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data)
-    with pytest.raises(Exception):
-        make_reader(open(cut, "rb")).get_summary().statistics  # noqa: B018
+    with open(cut, "rb") as f, pytest.raises((McapError, struct.error, EOFError)):
+        make_reader(f).get_summary().statistics  # noqa: B018
     rep = ReadReport()
     got = [r.decode() for r in read_records(cut, report=rep)]
     assert rep.truncated
