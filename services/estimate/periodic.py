@@ -181,6 +181,11 @@ def fit_cycles(
     )
 
 
+#: With a single whole period in the interval, its mean and the harmonic fit must agree this
+#: closely (relative) for the whole-cycle mean to stand.
+SINGLE_PERIOD_AGREE = 0.015
+
+
 def estimate_cycles(
     samples_kg: np.ndarray, rate_hz: float, params: CycleParams = CycleParams()
 ) -> WeightEstimate:
@@ -210,6 +215,17 @@ def estimate_cycles(
         return p
     x = _interp_nans(np.asarray(samples_kg, dtype=float).ravel())
     fit = fit_cycles(x, p.rate_hz, params)
+    if fit is not None and fit.n_periods < 2:
+        # One whole period only: its mean hangs on the period estimate alone (a period 10 % off
+        # moves it by several percent when the gait swings by +-20 %). Cross-check it with the
+        # harmonic fit, which uses the whole interval: keep it when they agree, else trust the
+        # harmonic fit and say the interval is doubtful.
+        h = estimate_harmonic(samples_kg, rate_hz)
+        gap = abs(fit.weight_kg - h.weight_kg) if h.weight_kg is not None else 0.0
+        if h.weight_kg is not None and gap > SINGLE_PERIOD_AGREE * abs(h.weight_kg):
+            return WeightEstimate(h.weight_kg, max(h.uncertainty_kg or 0.0, gap), STATUS_LOW_CONFIDENCE,
+                                  "cycles", f"single gait period {fit.weight_kg:.1f} kg disagrees with "
+                                  "the harmonic fit")
     if fit is None:
         h = estimate_harmonic(samples_kg, rate_hz)
         reason = "no clear gait period; harmonic fit" + (f" ({h.reason})" if h.reason else "")

@@ -458,6 +458,7 @@ class Segmenter:
         self._state = "unknown"  # "unknown" | "empty" | "occupied"
         self._below = 0
         self._zero = 0.0
+        self._n_empty = 0
         self._episodes: list[_Episode] = []
         self._tags: list[tuple[int, str]] = []  # pending reads, sorted by time
         self._flushed = False
@@ -639,8 +640,11 @@ class Segmenter:
                 self._state, self._below = "occupied", 0
             else:
                 self._state = "empty"
-                # automatic zero tracking: only while the platform is empty
-                self._zero += self._alpha * (f - self._zero)
+                # Automatic zero tracking, only while the platform is empty: a running mean of the
+                # first empty samples (so a recording that starts with an offset is zeroed within
+                # its first second, not after several time constants), then an exponential average.
+                self._n_empty += 1
+                self._zero += max(self._alpha, 1.0 / self._n_empty) * (f - self._zero)
         if self._flushed:
             ep = self._episodes[-1] if self._episodes and self._episodes[-1].end is None else None
             if ep is not None:
