@@ -100,8 +100,8 @@ def simulated(seed: int, n_cows: int, groups: int, rate_hz: float, t0_ns: int,
         yield from session_events(sess, batch)
 
 
-def recorded(path: str | Path, batch: int = 0) -> Iterator[Event_]:
-    """Raw samples and tag reads of an MCAP recording, in time order (``batch`` unused: kept)."""
+def recorded(path: str | Path) -> Iterator[Event_]:
+    """Raw samples and tag reads of an MCAP recording, in time order."""
     from shared import messages as m
     from shared.recording import read_records
 
@@ -130,7 +130,7 @@ def event_time_ns(ev: Event_) -> int:
 
 
 def paced(events: Iterable[Event_], speed: float, stop: Event,
-          clock=time.monotonic, sleep=time.sleep) -> Iterator[Event_]:
+          clock=time.monotonic) -> Iterator[Event_]:
     """Release events when their time comes, ``speed`` times faster than real time.
 
     ``speed == inf`` releases them as fast as they are consumed.
