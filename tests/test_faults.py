@@ -434,3 +434,48 @@ def test_recorder_on_a_full_disk_drops_counts_and_resumes_when_space_returns(sma
     assert got[-1] == i
     assert set(got) <= set(written) | {i}
     assert len(got) >= 1
+
+
+def test_weights_on_a_full_disk_do_not_kill_the_store_and_are_stored_when_space_returns(system, small_disk):
+    import sqlite3
+
+    store = system.start("store", "--data-dir", str(small_disk))
+    _wait(lambda: bus.query(system.router, KEYS["herd_latest"].expr(FARM), m.HerdLatest, 0.5)
+          is not None, 60, "the store's queryables")
+    filler = small_disk / "filler"
+    with open(filler, "wb") as f:
+        try:
+            while True:
+                f.write(b"\0" * 65536)
+                f.flush()
+        except OSError:
+            pass
+    pub_s = bus.open_session(BusSettings(connect=(system.hub,), listen=("tcp/127.0.0.1:0",)))
+    try:
+        weights = bus.Publisher(pub_s, KEYS["weights"].expr(FARM, SCALE), cache=0)
+        assert weights.wait_matching(30)
+        for i in range(200):
+            weights.put(m.Weight(seq=weights.next_seq(), t_ns=time.time_ns(), scale=SCALE,
+                                 crossing_index=i, tag=f"98200000000{i:04d}", weight_kg=600.0 + i,
+                                 uncertainty_kg=1.0, status="ok", method="cycles", crowded=False))
+            time.sleep(0.01)
+        time.sleep(2.0)
+        assert store.poll() is None, system.log("store")[-3000:]
+        assert bus.query(system.router, KEYS["herd_latest"].expr(FARM), m.HerdLatest, 5.0) is not None
+        os.unlink(filler)
+
+        def stored() -> int:
+            con = sqlite3.connect(small_disk / "walkweigh.sqlite")
+            try:
+                return con.execute("SELECT COUNT(*) FROM weighings").fetchone()[0]
+            except sqlite3.Error:
+                return -1
+            finally:
+                con.close()
+
+        _wait(lambda: stored() == 200, 30, "the kept weights written once space returned")
+    finally:
+        pub_s.close()
+    log = system.log("store")
+    assert "Traceback" not in log, log[-3000:]
+    assert "cannot write weights" in log

@@ -131,6 +131,10 @@ class _Reports:
         return [self.cow(t) for t in tags]
 
 
+#: Weights kept in memory while the database cannot be written.
+MAX_PENDING_WEIGHTS = 100_000
+
+
 def main(session, settings: Settings, stop: threading.Event) -> int:
     """Record and store until ``stop`` is set; then finish the recording."""
     b, st = settings.bus, settings.store
@@ -223,8 +227,11 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
             health.count("duplicates_skipped")
             return
         recorder = recorder_for(topic.split("/")[2])
-        recorder.write(topic, key.message.SCHEMA, data, head.t_ns, head.t_ns, head.seq)
-        health.count("recorded")
+        if recorder.write(topic, key.message.SCHEMA, data, head.t_ns, head.t_ns, head.seq):
+            health.count("recorded")
+        else:
+            health.count("not_recorded")
+            health.set("degraded", f"recording failed: {recorder.error}")
         if key.name == "weights":
             try:
                 w = m.decode(m.Weight, data)
@@ -233,14 +240,44 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
                 log.warning("bad weight on %s: %s", topic, exc)
                 return
             assert isinstance(w, m.Weight)
+            pending.append(Weighing(
+                tag=w.tag, t_ns=w.t_ns, scale=w.scale, crossing_index=w.crossing_index,
+                weight_kg=w.weight_kg, uncertainty_kg=w.uncertainty_kg, method=w.method,
+                status=w.status, crowded=w.crowded,
+                recording=recorder.current.name if recorder.current else ""))
+            store_pending()
+
+    pending: list[Weighing] = []
+    db_failing = False
+
+    def store_pending() -> None:
+        # A database that cannot write (disk full, PostgreSQL down) must not kill the store:
+        # the weights wait here, bounded, and are written when it works again.
+        nonlocal db_failing
+        if not pending:
+            return
+        try:
             with db_lock:
-                new = db.add_weighings([Weighing(
-                    tag=w.tag, t_ns=w.t_ns, scale=w.scale, crossing_index=w.crossing_index,
-                    weight_kg=w.weight_kg, uncertainty_kg=w.uncertainty_kg, method=w.method,
-                    status=w.status, crowded=w.crowded,
-                    recording=recorder.current.name if recorder.current else "")])
-                reports.invalidate(w.tag)
-            health.count("weights_stored" if new else "weights_duplicate")
+                new = db.add_weighings(pending)
+                for w in pending:
+                    reports.invalidate(w.tag)
+        except Exception as exc:  # noqa: BLE001 - sqlite3/psycopg errors alike
+            if not db_failing:
+                log.error("cannot write weights to %s: %s; keeping up to %d until it works again",
+                          db.describe(), exc, MAX_PENDING_WEIGHTS)
+                health.set("degraded", f"database: {exc}")
+            db_failing = True
+            if len(pending) > MAX_PENDING_WEIGHTS:
+                health.count("weights_not_stored", len(pending) - MAX_PENDING_WEIGHTS)
+                del pending[: len(pending) - MAX_PENDING_WEIGHTS]
+            return
+        health.count("weights_stored", new)
+        health.count("weights_duplicate", len(pending) - new)
+        pending.clear()
+        if db_failing:
+            log.info("database writes work again")
+            health.set("ok", "database writes work again")
+        db_failing = False
 
     health.set("ok", f"recording {prefix} to {folder}")
     try:
@@ -251,6 +288,8 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
                 pass
             for recorder in recorders.values():
                 recorder.tick()
+            if db_failing:
+                store_pending()
             health.tick()
         sub.undeclare()
         while True:
@@ -258,6 +297,7 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
                 handle(*inbox.get_nowait())
             except queue.Empty:
                 break
+        store_pending()
     finally:
         for qbl in queryables:
             qbl.undeclare()
