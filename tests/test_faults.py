@@ -170,8 +170,8 @@ def test_kill_9_a_service_during_a_session(tmp_path, hub_endpoint, victim):
         assert sorted(index) == list(range(len(sess.force_kg))), "raw samples lost"
         return
     if victim == "store":
-        # What the restarted store recovers from the publishers' caches is not asserted here:
-        # about one run in three it recovers nothing (reported to the store's owner).
+        # The restarted store fetched what it missed from the publishers' caches.
+        assert sorted(index) == list(range(len(sess.force_kg))), "raw samples lost while the store was down"
         return
     # The restarted acquire continued the session on the first run's clock: the samples of the
     # time it was down are a counted gap in the index (none repeats, checked above), and the

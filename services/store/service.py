@@ -160,7 +160,10 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         return rec
     inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=100_000)
 
+    live = threading.Event()
+
     def on_sample(sample: zenoh.Sample) -> None:
+        live.set()
         try:
             inbox.put_nowait((str(sample.key_expr), sample.payload.to_bytes()))
         except queue.Full:
@@ -280,8 +283,17 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         db_failing = False
 
     health.set("ok", f"recording {prefix} to {folder}")
+    resubscribed = False
     try:
         while not stop.is_set():
+            if not resubscribed and live.is_set():
+                # The history query of a subscriber declared right after the session opened may
+                # reach no publisher's cache yet (routes still forming): once live samples show
+                # the publishers are reachable, subscribe again, which asks their caches anew;
+                # what comes twice is skipped by the de-duplication.
+                resubscribed = True
+                old, sub = sub, bus.declare_subscriber(session, prefix, on_sample, recover=True)
+                old.undeclare()
             try:
                 handle(*inbox.get(timeout=0.2))
             except queue.Empty:
