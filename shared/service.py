@@ -15,7 +15,7 @@ import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from shared import messages as m
@@ -165,6 +165,23 @@ class Health:
         self._pub.put(m.Health(seq=self._pub.next_seq(), t_ns=time.time_ns(), scale=self.scale,
                                service=self.service, state=self.state, detail=self.detail,
                                counters=counters))
+
+
+def run_service(name: str, main: Callable[..., int], args: argparse.Namespace,
+                environ: Mapping[str, str], extra: Mapping[str, Mapping[str, Any]] | None = None,
+                **main_kwargs: Any) -> int:
+    """What every ``walkweigh <service>`` does: settings, logging, stop on signals, a session.
+
+    ``main(session, settings, stop, **main_kwargs)`` runs inside the session, which is closed
+    afterwards (a Zenoh session left open keeps the process alive).
+    """
+    from shared.bus import open_session
+
+    settings = settings_from_args(args, environ, extra)
+    setup_logging(settings.log_level, name, args.log_json)
+    stop = stop_on_signals()
+    with open_session(settings.bus) as session:
+        return main(session, settings, stop, **main_kwargs)
 
 
 def environ() -> Mapping[str, str]:

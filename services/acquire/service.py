@@ -18,15 +18,13 @@ import numpy as np
 
 from services.acquire import sources
 from shared import messages as m
-from shared.bus import Publisher, open_session
+from shared.bus import Publisher
 from shared.config import Settings
 from shared.keys import KEYS
 from shared.service import (
     Health,
     add_common_args,
-    settings_from_args,
-    setup_logging,
-    stop_on_signals,
+    run_service,
 )
 
 log = logging.getLogger("walkweigh.acquire")
@@ -313,9 +311,6 @@ def acquire_overrides(args: argparse.Namespace) -> dict[str, dict[str, object]]:
 
 def run(args: argparse.Namespace, environ: Mapping[str, str]) -> int:
     """``walkweigh acquire``."""
-    settings = settings_from_args(args, environ, acquire_overrides(args))
-    setup_logging(settings.log_level, "acquire", args.log_json)
-    stop = stop_on_signals()
-    with open_session(settings.bus) as session:
-        return main(session, settings, stop, config_path=args.config or environ.get("WALKWEIGH_CONFIG"),
-                    timeline_file=getattr(args, "timeline_file", None))
+    return run_service("acquire", main, args, environ, acquire_overrides(args),
+                       config_path=args.config or environ.get("WALKWEIGH_CONFIG"),
+                       timeline_file=getattr(args, "timeline_file", None))

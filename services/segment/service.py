@@ -23,9 +23,7 @@ from shared.keys import KEYS
 from shared.service import (
     Health,
     add_common_args,
-    settings_from_args,
-    setup_logging,
-    stop_on_signals,
+    run_service,
 )
 
 log = logging.getLogger("walkweigh.segment")
@@ -166,8 +164,4 @@ def add_args(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace, environ: Mapping[str, str]) -> int:
     """``walkweigh segment``."""
-    settings = settings_from_args(args, environ)
-    setup_logging(settings.log_level, "segment", args.log_json)
-    stop = stop_on_signals()
-    with bus.open_session(settings.bus) as session:
-        return main(session, settings, stop)
+    return run_service("segment", main, args, environ)

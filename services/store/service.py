@@ -37,9 +37,7 @@ from shared.recording import ReadReport, RotatingRecorder, read_records
 from shared.service import (
     Health,
     add_common_args,
-    settings_from_args,
-    setup_logging,
-    stop_on_signals,
+    run_service,
 )
 
 log = logging.getLogger("walkweigh.store")
@@ -326,8 +324,4 @@ def add_args(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace, environ: Mapping[str, str]) -> int:
     """``walkweigh store``."""
-    settings = settings_from_args(args, environ)
-    setup_logging(settings.log_level, "store", args.log_json)
-    stop = stop_on_signals()
-    with bus.open_session(settings.bus) as session:
-        return main(session, settings, stop)
+    return run_service("store", main, args, environ)
