@@ -21,7 +21,7 @@ from services.segment.stream import SegmentStream
 from shared import messages as m
 from shared.config import Settings
 from shared.keys import KEYS
-from shared.recording import McapWriter, ReadReport, read_records
+from shared.recording import McapWriter, ReadReport, raw_inputs
 
 log = logging.getLogger("walkweigh.pipeline")
 
@@ -234,45 +234,11 @@ RawEvent = tuple[str, object]
 def raw_events(path: str | Path, report: ReadReport | None = None) -> Iterator[RawEvent]:
     """Samples and tags of a recording in time order: ``("samples", SampleBatch)`` / ``("tag", TagRead)``.
 
-    Only the first scale found is processed; other scales' messages are counted and logged.
-    Messages of a foreign schema or encoding, and payloads that do not decode as their schema,
-    are skipped and counted in ``report.skipped``; walkweigh's other messages (crossings,
-    weights, health...) are not input and are passed over silently.
+    See :func:`shared.recording.raw_inputs` (first scale only; foreign and bad messages skipped
+    and counted in ``report.skipped``).
     """
-    report = report if report is not None else ReadReport()
-    items: list[tuple[int, int, RawEvent]] = []
-    scale = None
-    others = 0
-    for n, rec in enumerate(read_records(path, report=report)):
-        if rec.schema not in m.BY_SCHEMA or rec.message_encoding != m.MESSAGE_ENCODING:
-            report.skipped += 1
-            log.warning("skipping a message on %s: schema %r, encoding %r is not walkweigh's",
-                        rec.topic, rec.schema, rec.message_encoding)
-            continue
-        if rec.schema not in (m.SampleBatch.SCHEMA, m.TagRead.SCHEMA):
-            continue
-        try:
-            msg = rec.decode()
-        except Exception as exc:  # noqa: BLE001 - a bad message is skipped, counted, logged
-            report.skipped += 1
-            log.warning("skipping a bad %s message on %s: %s", rec.schema, rec.topic, exc)
-            continue
-        assert isinstance(msg, m.SampleBatch | m.TagRead)
-        if scale is None:
-            scale = msg.scale
-        elif msg.scale != scale:
-            others += 1
-            continue
-        if isinstance(msg, m.SampleBatch):
-            if msg.sample_t_ns:
-                items.append((msg.sample_t_ns[-1], n, ("samples", msg)))
-        else:
-            items.append((msg.t_ns, n, ("tag", msg)))
-    if others:
-        log.warning("%d messages of other scales than %s were not processed", others, scale)
-    items.sort(key=lambda x: (x[0], x[1]))
-    for _, _, ev in items:
-        yield ev
+    for msg in raw_inputs(path, report):
+        yield ("samples" if isinstance(msg, m.SampleBatch) else "tag", msg)
 
 
 def process_events(events: Iterable[RawEvent], settings: Settings,

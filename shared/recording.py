@@ -403,3 +403,47 @@ def recover(src: str | Path, dst: str | Path) -> tuple[int, ReadReport]:
             out.write(rec.topic, rec.schema, rec.data, rec.log_time_ns, rec.publish_time_ns)
             count += 1
     return count, report
+
+
+def raw_inputs(path: str | Path, report: ReadReport | None = None) -> Iterator[m.SampleBatch | m.TagRead]:
+    """The raw samples and tag reads of a recording, in time order (what replay and process feed).
+
+    Only the first scale found is processed; other scales' messages are counted and logged.
+    Messages of a foreign schema or encoding, and payloads that do not decode as their schema,
+    are skipped and counted in ``report.skipped``; walkweigh's other messages (crossings,
+    weights, health...) are not input and are passed over silently.
+    """
+    report = report if report is not None else ReadReport()
+    items: list[tuple[int, int, m.SampleBatch | m.TagRead]] = []
+    scale = None
+    others = 0
+    for n, rec in enumerate(read_records(path, report=report)):
+        if rec.schema not in m.BY_SCHEMA or rec.message_encoding != m.MESSAGE_ENCODING:
+            report.skipped += 1
+            log.warning("skipping a message on %s: schema %r, encoding %r is not walkweigh's",
+                        rec.topic, rec.schema, rec.message_encoding)
+            continue
+        if rec.schema not in (m.SampleBatch.SCHEMA, m.TagRead.SCHEMA):
+            continue
+        try:
+            msg = rec.decode()
+        except Exception as exc:  # noqa: BLE001 - a bad message is skipped, counted, logged
+            report.skipped += 1
+            log.warning("skipping a bad %s message on %s: %s", rec.schema, rec.topic, exc)
+            continue
+        assert isinstance(msg, m.SampleBatch | m.TagRead)
+        if scale is None:
+            scale = msg.scale
+        elif msg.scale != scale:
+            others += 1
+            continue
+        if isinstance(msg, m.SampleBatch):
+            if msg.sample_t_ns:
+                items.append((msg.sample_t_ns[-1], n, msg))
+        else:
+            items.append((msg.t_ns, n, msg))
+    if others:
+        log.warning("%d messages of other scales than %s were not processed", others, scale)
+    items.sort(key=lambda x: (x[0], x[1]))
+    for _, _, msg in items:
+        yield msg

@@ -101,27 +101,19 @@ def simulated(seed: int, n_cows: int, groups: int, rate_hz: float, t0_ns: int,
 
 
 def recorded(path: str | Path) -> Iterator[Event_]:
-    """Raw samples and tag reads of an MCAP recording, in time order."""
+    """Raw samples and tag reads of an MCAP recording, in time order (foreign and damaged
+    messages skipped and counted, as for ``walkweigh process``).
+    """
     from shared import messages as m
-    from shared.recording import read_records
+    from shared.recording import raw_inputs
 
-    items: list[tuple[int, int, Event_]] = []
-    for n, rec in enumerate(read_records(path)):
-        if rec.schema == m.SampleBatch.SCHEMA:
-            b = rec.decode()
-            assert isinstance(b, m.SampleBatch)
-            flags = np.asarray(b.flags, dtype=np.int64) if b.flags else None
-            ev: Event_ = Samples(np.asarray(b.sample_t_ns, dtype=np.int64),
-                                 np.asarray(b.force_kg, dtype=np.float64), b.rate_hz, flags)
-            if len(b.sample_t_ns):
-                items.append((b.sample_t_ns[-1], n, ev))
-        elif rec.schema == m.TagRead.SCHEMA:
-            t = rec.decode()
-            assert isinstance(t, m.TagRead)
-            items.append((t.t_ns, n, TagEvent(t.t_ns, t.tag, t.raw)))
-    items.sort(key=lambda x: (x[0], x[1]))
-    for _, _, ev in items:
-        yield ev
+    for msg in raw_inputs(path):
+        if isinstance(msg, m.SampleBatch):
+            flags = np.asarray(msg.flags, dtype=np.int64) if msg.flags else None
+            yield Samples(np.asarray(msg.sample_t_ns, dtype=np.int64),
+                          np.asarray(msg.force_kg, dtype=np.float64), msg.rate_hz, flags)
+        else:
+            yield TagEvent(msg.t_ns, msg.tag, msg.raw)
 
 
 def event_time_ns(ev: Event_) -> int:
