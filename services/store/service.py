@@ -129,6 +129,8 @@ class _Reports:
         return [self.cow(t) for t in tags]
 
 
+#: How long the first recovering subscriber overlaps the second one (see main).
+RESUBSCRIBE_OVERLAP_S = 10.0
 #: Weights kept in memory while the database cannot be written.
 MAX_PENDING_WEIGHTS = 100_000
 
@@ -282,16 +284,21 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
 
     health.set("ok", f"recording {prefix} to {folder}")
     resubscribed = False
+    first_sub, retire_at = None, 0.0
     try:
         while not stop.is_set():
             if not resubscribed and live.is_set():
                 # The history query of a subscriber declared right after the session opened may
                 # reach no publisher's cache yet (routes still forming): once live samples show
-                # the publishers are reachable, subscribe again, which asks their caches anew;
-                # what comes twice is skipped by the de-duplication.
+                # the publishers are reachable, subscribe again, which asks their caches anew.
+                # The first subscriber stays a while, so what it is still recovering is not cut
+                # off; what comes twice is skipped by the de-duplication.
                 resubscribed = True
-                old, sub = sub, bus.declare_subscriber(session, prefix, on_sample, recover=True)
-                old.undeclare()
+                first_sub, sub = sub, bus.declare_subscriber(session, prefix, on_sample, recover=True)
+                retire_at = time.monotonic() + RESUBSCRIBE_OVERLAP_S
+            if first_sub is not None and time.monotonic() >= retire_at:
+                first_sub.undeclare()
+                first_sub = None
             try:
                 handle(*inbox.get(timeout=0.2))
             except queue.Empty:
@@ -302,6 +309,8 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
                 store_pending()
             health.tick()
         sub.undeclare()
+        if first_sub is not None:
+            first_sub.undeclare()
         while True:
             try:
                 handle(*inbox.get_nowait())
