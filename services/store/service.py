@@ -129,8 +129,6 @@ class _Reports:
         return [self.cow(t) for t in tags]
 
 
-#: How long the first recovering subscriber overlaps the second one (see main).
-RESUBSCRIBE_OVERLAP_S = 10.0
 #: Weights kept in memory while the database cannot be written.
 MAX_PENDING_WEIGHTS = 100_000
 
@@ -160,10 +158,7 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         return rec
     inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=100_000)
 
-    live = threading.Event()
-
     def on_sample(sample: zenoh.Sample) -> None:
-        live.set()
         try:
             inbox.put_nowait((str(sample.key_expr), sample.payload.to_bytes()))
         except queue.Full:
@@ -283,22 +278,8 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         db_failing = False
 
     health.set("ok", f"recording {prefix} to {folder}")
-    resubscribed = False
-    first_sub, retire_at = None, 0.0
     try:
         while not stop.is_set():
-            if not resubscribed and live.is_set():
-                # The history query of a subscriber declared right after the session opened may
-                # reach no publisher's cache yet (routes still forming): once live samples show
-                # the publishers are reachable, subscribe again, which asks their caches anew.
-                # The first subscriber stays a while, so what it is still recovering is not cut
-                # off; what comes twice is skipped by the de-duplication.
-                resubscribed = True
-                first_sub, sub = sub, bus.declare_subscriber(session, prefix, on_sample, recover=True)
-                retire_at = time.monotonic() + RESUBSCRIBE_OVERLAP_S
-            if first_sub is not None and time.monotonic() >= retire_at:
-                first_sub.undeclare()
-                first_sub = None
             try:
                 handle(*inbox.get(timeout=0.2))
             except queue.Empty:
@@ -309,8 +290,6 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
                 store_pending()
             health.tick()
         sub.undeclare()
-        if first_sub is not None:
-            first_sub.undeclare()
         while True:
             try:
                 handle(*inbox.get_nowait())
