@@ -10,6 +10,7 @@ import argparse
 import json
 import logging
 import os
+import queue
 import signal
 import sys
 import threading
@@ -165,6 +166,26 @@ class Health:
         self._pub.put(m.Health(seq=self._pub.next_seq(), t_ns=time.time_ns(), scale=self.scale,
                                service=self.service, state=self.state, detail=self.detail,
                                counters=counters))
+
+
+def work_inbox(inbox: queue.Queue, handle: Callable[[Any], None], stop: threading.Event,
+               tick: Callable[[], None], poll_s: float = 0.2) -> None:
+    """A service's worker loop: hand each queued item to ``handle`` until ``stop``, then drain.
+
+    ``tick`` runs at least every ``poll_s`` (periodic health, flushes). What was queued before
+    the stop is still handled, so a stopped service passes on everything it received.
+    """
+    while not stop.is_set():
+        try:
+            handle(inbox.get(timeout=poll_s))
+        except queue.Empty:
+            pass
+        tick()
+    while True:
+        try:
+            handle(inbox.get_nowait())
+        except queue.Empty:
+            return
 
 
 def run_service(name: str, main: Callable[..., int], args: argparse.Namespace,

@@ -19,6 +19,7 @@ from shared.service import (
     Health,
     add_common_args,
     run_service,
+    work_inbox,
 )
 
 log = logging.getLogger("walkweigh.estimate")
@@ -56,17 +57,7 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         health.count(f"weights_{w.status}")
 
     try:
-        while not stop.is_set():
-            try:
-                handle(inbox.get(timeout=0.2))
-            except queue.Empty:
-                pass
-            health.tick()
-        while True:
-            try:
-                handle(inbox.get_nowait())
-            except queue.Empty:
-                break
+        work_inbox(inbox, handle, stop, health.tick)
     finally:
         sub.undeclare()
         health.set("ok", "stopped")

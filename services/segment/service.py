@@ -24,6 +24,7 @@ from shared.service import (
     Health,
     add_common_args,
     run_service,
+    work_inbox,
 )
 
 log = logging.getLogger("walkweigh.segment")
@@ -136,19 +137,7 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
 
     health.set("ok", "waiting for samples")
     try:
-        while not stop.is_set():
-            try:
-                msg = inbox.get(timeout=0.2)
-            except queue.Empty:
-                health.tick()
-                continue
-            handle(msg)
-            health.tick()
-        while True:
-            try:
-                handle(inbox.get_nowait())
-            except queue.Empty:
-                break
+        work_inbox(inbox, handle, stop, health.tick)
         emit(stream.flush())
     finally:
         for s in subs:
