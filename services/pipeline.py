@@ -21,9 +21,12 @@ from services.segment.stream import SegmentStream
 from shared import messages as m
 from shared.config import Settings
 from shared.keys import KEYS
-from shared.recording import McapWriter, ReadReport, raw_inputs
+from shared.recording import McapWriter, ReadReport, SampleArrays, raw_inputs
 
 log = logging.getLogger("walkweigh.pipeline")
+
+#: Most samples ``process`` hands the segmenter at once (5 min at 100 Hz).
+_CHUNK_SAMPLES = 30_000
 
 SAMPLE_COLUMNS = ("t", "force_kg")
 RFID_COLUMNS = ("t", "tag")
@@ -232,13 +235,13 @@ RawEvent = tuple[str, object]
 
 
 def raw_events(path: str | Path, report: ReadReport | None = None) -> Iterator[RawEvent]:
-    """Samples and tags of a recording in time order: ``("samples", SampleBatch)`` / ``("tag", TagRead)``.
+    """Samples and tags of a recording in time order: ``("samples", SampleArrays)`` / ``("tag", TagRead)``.
 
     See :func:`shared.recording.raw_inputs` (first scale only; foreign and bad messages skipped
     and counted in ``report.skipped``).
     """
-    for msg in raw_inputs(path, report):
-        yield ("samples" if isinstance(msg, m.SampleBatch) else "tag", msg)
+    for msg in raw_inputs(path, report, arrays=True):
+        yield ("tag", msg) if isinstance(msg, m.TagRead) else ("samples", msg)
 
 
 def process_events(events: Iterable[RawEvent], settings: Settings,
@@ -269,13 +272,42 @@ def process_events(events: Iterable[RawEvent], settings: Settings,
             est = weigh(np.asarray(c.samples_kg), c.rate_hz, c.status, method)
             yield ProcessedCrossing(c, est.weight_kg, est.uncertainty_kg, est.status, est.method)
 
+    # Consecutive batches are fed as one chunk (up to the next tag read): the segmenter gives the
+    # same crossings for any chunking, and a few large chunks cost far less than many small ones.
+    # The segmenter's windows come from the rate of the first batch, as in the live service.
+    chunk_t: list[np.ndarray] = []
+    chunk_x: list[np.ndarray] = []
+    chunk_n = 0
+    rate: float | None = None
+
+    def feed() -> list[Crossing]:
+        nonlocal chunk_n
+        if not chunk_n:
+            return []
+        t, x = np.concatenate(chunk_t), np.concatenate(chunk_x)
+        chunk_t.clear()
+        chunk_x.clear()
+        chunk_n = 0
+        assert rate is not None
+        return stream.samples(t, x, rate)
+
     for _kind, msg in events:
-        if isinstance(msg, m.SampleBatch):
-            yield from weighed(stream.samples(np.asarray(msg.sample_t_ns, dtype=np.int64),
-                                              np.asarray(msg.force_kg, dtype=np.float64),
-                                              m.batch_rate_hz(msg)))
+        if isinstance(msg, m.SampleBatch | SampleArrays):
+            if isinstance(msg, m.SampleBatch):
+                t, x = np.asarray(msg.sample_t_ns, np.int64), np.asarray(msg.force_kg, np.float64)
+            else:
+                t, x = msg.t_ns, msg.force_kg
+            if rate is None:
+                rate = m.observed_rate_hz(t, msg.rate_hz)
+            chunk_t.append(t)
+            chunk_x.append(x)
+            chunk_n += t.size
+            if chunk_n >= _CHUNK_SAMPLES:
+                yield from weighed(feed())
         elif isinstance(msg, m.TagRead):
+            yield from weighed(feed())
             yield from weighed(stream.tag(msg.t_ns, msg.tag))
+    yield from weighed(feed())
     yield from weighed(stream.flush())
     if stats is not None:
         stats.update(segmenter_counts(stream))

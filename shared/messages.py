@@ -16,9 +16,11 @@ Conventions
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import ClassVar
 
 import msgspec
+import numpy as np
 
 SCHEMA_ENCODING = "jsonschema"
 MESSAGE_ENCODING = "json"
@@ -101,14 +103,20 @@ def batch_rate_hz(batch: SampleBatch, tolerance: float = 0.1) -> float:
     float
         Rate in Hz, finite and > 0.
     """
+    return observed_rate_hz(batch.sample_t_ns, batch.rate_hz, tolerance)
+
+
+def observed_rate_hz(sample_t_ns: Sequence[int] | np.ndarray, declared_hz: float,
+                     tolerance: float = 0.1) -> float:
+    """:func:`batch_rate_hz` on bare timestamps (a list or an int64 array give the same rate)."""
     if not tolerance > 0:
         raise ValueError(f"tolerance must be > 0, not {tolerance}")
-    t = batch.sample_t_ns
-    steps = sorted(b - a for a, b in zip(t, t[1:], strict=False) if b > a)
-    if len(steps) < 4:
-        return batch.rate_hz
-    seen = 1e9 / steps[len(steps) // 2]
-    return batch.rate_hz if abs(seen / batch.rate_hz - 1) <= tolerance else seen
+    d = np.diff(np.asarray(sample_t_ns, dtype=np.int64))
+    steps = np.sort(d[d > 0])
+    if steps.size < 4:
+        return declared_hz
+    seen = 1e9 / int(steps[steps.size // 2])
+    return declared_hz if abs(seen / declared_hz - 1) <= tolerance else seen
 
 
 FLAG_MOTION = 1

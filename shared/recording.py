@@ -18,8 +18,9 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO
+from typing import BinaryIO, NamedTuple
 
+import numpy as np
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.writer import Writer
 
@@ -405,16 +406,31 @@ def recover(src: str | Path, dst: str | Path) -> tuple[int, ReadReport]:
     return count, report
 
 
-def raw_inputs(path: str | Path, report: ReadReport | None = None) -> Iterator[m.SampleBatch | m.TagRead]:
+class SampleArrays(NamedTuple):
+    """A sample batch of a recording as arrays (``raw_inputs(..., arrays=True)``).
+
+    ``force_kg`` holds NaN where the batch had ``None``; the other fields are the batch's.
+    """
+
+    scale: str
+    rate_hz: float
+    t_ns: np.ndarray
+    force_kg: np.ndarray
+
+
+def raw_inputs(path: str | Path, report: ReadReport | None = None, arrays: bool = False
+               ) -> Iterator[m.SampleBatch | SampleArrays | m.TagRead]:
     """The raw samples and tag reads of a recording, in time order (what replay and process feed).
 
     Only the first scale found is processed; other scales' messages are counted and logged.
     Messages of a foreign schema or encoding, and payloads that do not decode as their schema,
     are skipped and counted in ``report.skipped``; walkweigh's other messages (crossings,
-    weights, health...) are not input and are passed over silently.
+    weights, health...) are not input and are passed over silently.  With ``arrays`` the
+    sample batches come as :class:`SampleArrays` (what ``process`` needs; a day of samples
+    held as arrays takes a fraction of the memory of the decoded lists).
     """
     report = report if report is not None else ReadReport()
-    items: list[tuple[int, int, m.SampleBatch | m.TagRead]] = []
+    items: list[tuple[int, int, m.SampleBatch | SampleArrays | m.TagRead]] = []
     scale = None
     others = 0
     for n, rec in enumerate(read_records(path, report=report)):
@@ -439,11 +455,15 @@ def raw_inputs(path: str | Path, report: ReadReport | None = None) -> Iterator[m
             continue
         if isinstance(msg, m.SampleBatch):
             if msg.sample_t_ns:
-                items.append((msg.sample_t_ns[-1], n, msg))
+                item: m.SampleBatch | SampleArrays = msg
+                if arrays:
+                    item = SampleArrays(msg.scale, msg.rate_hz, np.array(msg.sample_t_ns, np.int64),
+                                        np.array(msg.force_kg, np.float64))
+                items.append((msg.sample_t_ns[-1], n, item))
         else:
             items.append((msg.t_ns, n, msg))
     if others:
         log.warning("%d messages of other scales than %s were not processed", others, scale)
     items.sort(key=lambda x: (x[0], x[1]))
-    for _, _, msg in items:
-        yield msg
+    for _, _, item in items:
+        yield item

@@ -53,6 +53,45 @@ def test_process_gives_the_same_weights_twice_and_on_stdout(tmp_path):
     assert cp.returncode == 0 and cp.stdout == a.read_text()
 
 
+def test_process_gives_exactly_the_crossings_of_the_live_segmenter_fed_batch_by_batch(tmp_path):
+    """``process`` feeds the segmenter large chunks; the live service feeds it one batch at a time."""
+    import dataclasses
+
+    import numpy as np
+
+    from services.pipeline import process_file
+    from services.segment.stream import SegmentStream
+    from shared.config import Settings
+    from shared.recording import raw_inputs
+
+    sim = _sim(tmp_path, seed=9, cows=8)
+    rec = tmp_path / "rec.mcap"
+    main(["import-csv", "--samples", str(sim / "samples.csv"), "--rfid", str(sim / "rfid.csv"),
+          "--out", str(rec)])
+    herd = {line.split(",")[0]: float(line.split(",")[1])
+            for line in (sim / "herd.csv").read_text().splitlines()[1:]}
+    offline = process_file(rec, Settings(), herd, None)
+    s = Settings().segment
+    live = SegmentStream(s.min_alone_s, s.long_crossing_s, herd.get)
+    found = []
+    for msg in raw_inputs(rec):
+        if isinstance(msg, m.SampleBatch):
+            found += live.samples(np.asarray(msg.sample_t_ns, np.int64), np.asarray(msg.force_kg, float),
+                                  m.batch_rate_hz(msg))
+        else:
+            found += live.tag(msg.t_ns, msg.tag)
+    found += live.flush()
+    assert len(found) >= 6 and sum(len(c.samples_kg) > 0 for c in found) >= 4
+    assert len(offline) == len(found)
+    for a, b in zip((r.crossing for r in offline), found, strict=True):
+        for f in dataclasses.fields(a):
+            va, vb = getattr(a, f.name), getattr(b, f.name)
+            if isinstance(va, np.ndarray):
+                assert np.array_equal(va, vb), f.name
+            else:
+                assert va == vb, f.name
+
+
 @pytest.mark.parametrize("header", ["time,force\n", "t,force_kg,extra\n", "\n"])
 def test_wrong_sample_header_is_a_clear_error(tmp_path, capsys, header):
     s = tmp_path / "s.csv"

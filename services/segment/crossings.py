@@ -1,9 +1,10 @@
 """Streaming segmenter of thesis chapter 5: find the part of each pass where one cow stands alone.
 
-Pipeline per sample (all O(1)): gap / non-finite check -> §5.1 zero-frequency filter
-(:class:`~services.segment.filters.ZeroFrequencyFilter`) -> Fig. 5.4 transient detector on the
-filtered signal (:class:`~services.segment.detector.SlidingDftMagnitude`, first non-zero bin)
--> automatic zero tracking and platform occupancy on the filtered load.
+Pipeline per sample (all O(1), computed for a whole chunk at once with numpy): gap / non-finite
+check -> §5.1 zero-frequency filter (:class:`~services.segment.filters.ZeroFrequencyFilter`) ->
+Fig. 5.4 transient detector on the filtered signal
+(:class:`~services.segment.detector.SlidingDftMagnitude`, first non-zero bin) -> automatic zero
+tracking and platform occupancy on the filtered load.
 
 Both filters are causal; their outputs are stored *aligned* to the sample at the centre of
 their windows (odd window lengths make the delays whole samples), so a detector maximum at
@@ -74,7 +75,7 @@ from services.segment.detector import (
     find_transients,
     mean_shift_curve,
 )
-from services.segment.filters import ZeroFrequencyFilter, window_samples
+from services.segment.filters import BlockWindowSum, ZeroFrequencyFilter, window_samples
 
 __all__ = ["Crossing", "Segmenter", "SegmenterParams", "Subsection", "WholeCowCost"]
 
@@ -130,7 +131,8 @@ class SegmenterParams:
         A section with no tag and no empty platform is closed after this long, s; must be
         greater than ``long_crossing_s``.
     zero_tau_s : float
-        Time constant of the automatic zero tracking while the platform is empty, s, > 0.
+        Window of the automatic zero tracking: the zero is the mean filtered load of the last
+        this-many seconds of empty platform (of all the empty samples seen, at first), s, > 0.
     max_gap_s : float or None
         A timestamp step longer than this is a gap; ``None`` = 2.5 sample periods.
     trace_max_s : float
@@ -437,20 +439,20 @@ class Segmenter:
         self._guard = int(round(p.edge_guard_s * p.rate_hz))
         self._slow = int(round(p.slow_s * p.rate_hz))
         self._pad = 2 * self._ld + self._hold
-        self._alpha = 1.0 / (p.zero_tau_s * p.rate_hz)
+        self._zero_sum = BlockWindowSum(max(1, int(round(p.zero_tau_s * p.rate_hz))))
         self._gap_ns = int(round(p.gap_s * 1e9))
         self._late_ns = int(round(p.tag_lateness_s * 1e9))
         self._early_ns = int(round(p.tag_early_s * 1e9))
         self._timeout_ns = int(round(p.section_timeout_s * 1e9))
         self._period_ns = int(round(1e9 / p.rate_hz))
         self._trace_max = int(p.trace_max_s * p.rate_hz)
-        # sample store, global index i at list position i - _base
+        # sample store, global index i at array position i - _base (views into _buf)
         self._base = 0
-        self._t: list[int] = []
-        self._raw: list[float] = []
-        self._f: list[float] = []
-        self._d: list[float] = []
         self._n = 0
+        self._off = 0  # position of _base in the buffers
+        self._buf_t = np.zeros(4096, np.int64)
+        self._buf_x = np.full((3, 4096), np.nan)  # raw, filtered, detector
+        self._view()
         self._last_t: int | None = None
         self._run_active = False
         # occupancy state machine over aligned filtered samples
@@ -458,13 +460,13 @@ class Segmenter:
         self._state = "unknown"  # "unknown" | "empty" | "occupied"
         self._below = 0
         self._zero = 0.0
-        self._n_empty = 0
         self._episodes: list[_Episode] = []
         self._tags: list[tuple[int, str]] = []  # pending reads, sorted by time
         self._flushed = False
         self._published = 0
         self._trace_next = 0
-        self._trace: list[tuple[int, float, float]] = []
+        self._trace: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._trace_len = 0
         self._transients: list[int] = []
         self.n_nonfinite = 0
         self.n_gaps = 0
@@ -499,8 +501,8 @@ class Segmenter:
             raise ValueError(f"t_ns has {t.size} samples but force_kg has {x.size}")
         if self._flushed:
             raise ValueError("add_samples after flush()")
-        for ti, xi in zip(t.tolist(), x.tolist(), strict=True):
-            self._push(ti, xi)
+        if t.size:
+            self._ingest(t, x)
         return self._advance()
 
     def add_tag(self, t_ns: int, tag: str) -> list[Crossing]:
@@ -544,11 +546,11 @@ class Segmenter:
         detector : numpy.ndarray, shape (m,), float64
             ``|X(1)| / L`` of the filtered force, kg (NaN near gaps / in warm-up).
         """
-        tr, self._trace = self._trace, []
+        tr, self._trace, self._trace_len = self._trace, [], 0
         if not tr:
             return np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
-        a = np.array(tr, dtype=np.float64)
-        return np.array([r[0] for r in tr], dtype=np.int64), a[:, 1], a[:, 2]
+        return (np.concatenate([r[0] for r in tr]), np.concatenate([r[1] for r in tr]),
+                np.concatenate([r[2] for r in tr]))
 
     def drain_transients(self) -> np.ndarray:
         """Return (and forget) the times of transients used by sections published since.
@@ -565,33 +567,77 @@ class Segmenter:
     def _end_run(self) -> None:
         self._run_active = False
 
-    def _push(self, t: int, x: float) -> None:
-        if self._last_t is not None and (t - self._last_t > self._gap_ns or t <= self._last_t):
-            if self._run_active:
-                self.n_gaps += 1
-            self._end_run()
-        self._last_t = t
-        i = self._n
-        self._n += 1
-        self._t.append(t)
-        self._raw.append(x if math.isfinite(x) else math.nan)
-        self._f.append(math.nan)
-        self._d.append(math.nan)
-        if not math.isfinite(x):
-            self.n_nonfinite += 1
-            self._end_run()
+    def _view(self) -> None:
+        """Point ``_t``, ``_raw``, ``_f``, ``_d`` at the stored samples ``[_base, _n)``."""
+        a, b = self._off, self._off + self._n - self._base
+        self._t = self._buf_t[a:b]
+        self._raw, self._f, self._d = self._buf_x[0, a:b], self._buf_x[1, a:b], self._buf_x[2, a:b]
+
+    def _append(self, t: np.ndarray, x: np.ndarray) -> None:
+        """Store new samples (filtered and detector values NaN until computed)."""
+        n, kept = t.size, self._n - self._base
+        if self._off + kept + n > self._buf_t.size:
+            cap = max(self._buf_t.size, 2 * (kept + n))
+            buf_t, buf_x = np.zeros(cap, np.int64), np.full((3, cap), np.nan)
+            buf_t[:kept] = self._buf_t[self._off:self._off + kept]
+            buf_x[:, :kept] = self._buf_x[:, self._off:self._off + kept]
+            self._buf_t, self._buf_x, self._off = buf_t, buf_x, 0
+        a = self._off + kept
+        self._buf_t[a:a + n] = t
+        self._buf_x[0, a:a + n] = np.where(np.isfinite(x), x, np.nan)
+        self._buf_x[1:, a:a + n] = np.nan
+        self._n += n
+        self._view()
+
+    def _ingest(self, t: np.ndarray, x: np.ndarray) -> None:
+        """Per-sample work of a chunk: gaps, the §5.1 filter, the Fig. 5.4 detector.
+
+        A sample after a gap (a time step longer than ``max_gap_s``, or not forward) or after a
+        non-finite sample starts a new run: the filters restart their windows.  The same as
+        feeding the samples one by one, for any chunking.
+        """
+        n, i0 = t.size, self._n
+        self._append(t, x)
+        finite = np.isfinite(x)
+        brk = np.zeros(n, bool)
+        if self._last_t is not None:
+            brk[0] = t[0] - self._last_t > self._gap_ns or t[0] <= self._last_t
+        dt = np.diff(t)
+        brk[1:] = (dt > self._gap_ns) | (dt <= 0)
+        active_before = np.empty(n, bool)
+        active_before[0] = self._run_active
+        active_before[1:] = finite[:-1]
+        self.n_gaps += int(np.count_nonzero(brk & active_before))
+        self.n_nonfinite += int(n - np.count_nonzero(finite))
+        self._last_t = int(t[-1])
+        # runs of finite samples; a run starts after a break or after a non-finite sample
+        starts = finite & (brk | ~active_before)
+        edges = np.flatnonzero(np.diff(np.concatenate(([0], finite.view(np.int8), [0]))))
+        for a, b in zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True):
+            cuts = (a + np.flatnonzero(starts[a:b])).tolist()
+            if not cuts or cuts[0] != a:
+                cuts.insert(0, a)  # continues the run of the previous chunk
+            for k, c0 in enumerate(cuts):
+                if starts[c0]:
+                    self._filt.reset()
+                    self._det.reset()
+                self._filter_run(i0 + c0, x[c0 : cuts[k + 1] if k + 1 < len(cuts) else b])
+        self._run_active = bool(finite[-1])
+
+    def _filter_run(self, i0: int, x: np.ndarray) -> None:
+        """Filter and detect samples ``i0 ..`` of one run (the filters' state continues)."""
+        seen = self._filt.count
+        y = self._filt.update(x)
+        full = seen + np.arange(x.size) >= self._lf - 1
+        if not full[-1]:
             return
-        if not self._run_active:
-            self._run_active = True
-            self._filt.reset()
-            self._det.reset()
-        y = self._filt.push(x)
-        if self._filt.full:
-            self._f[i - self._df - self._base] = y
-            dv = self._det.push(y)
-            j = i - self._df - self._dd
-            if not math.isnan(dv):
-                self._d[j - self._base] = dv
+        k = int(np.argmax(full))
+        y = y[k:]
+        a = i0 + k - self._df - self._base
+        self._f[a : a + y.size] = y
+        dv = self._det.update(y)
+        ok = np.flatnonzero(~np.isnan(dv))  # NaN: the detector's warm-up, before the run's start
+        self._d[a - self._dd + ok] = dv[ok]
 
     def _occ_frontier(self) -> int:
         """Aligned indices below this have final filtered values."""
@@ -602,53 +648,78 @@ class Segmenter:
 
     def _time(self, i: int) -> int:
         i = min(max(i, self._base), self._n - 1)
-        return self._t[i - self._base]
+        return int(self._t[i - self._base])
 
     def _index_at(self, t: int) -> int:
         """First stored sample with time >= t (global index)."""
-        return self._base + bisect.bisect_left(self._t, t)
+        return self._base + int(np.searchsorted(self._t, t, side="left"))
 
     def _run_occupancy(self) -> None:
+        """Episodes from the aligned filtered load: empty -> occupied -> empty (vectorised).
+
+        Occupied from the first sample ``empty_threshold_kg`` or more above the zero; empty
+        again after ``empty_hold_s`` below it (the episode ends where that stretch began); a
+        NaN (gap) ends an episode.  The automatic zero is updated by empty samples only.
+        """
         thr = self.params.empty_threshold_kg
         stop = self._occ_frontier()
         while self._occ_next < stop:
             j = self._occ_next
-            self._occ_next += 1
-            f = self._f[j - self._base]
+            f = self._f[j - self._base : stop - self._base]
+            nan = np.isnan(f)
+            m = int(np.argmax(nan)) if nan.any() else f.size
             ep = self._episodes[-1] if self._episodes and self._episodes[-1].end is None else None
-            if math.isnan(f):
+            if m == 0:
                 if ep is not None:
                     ep.end, ep.right = j, ("flush" if self._flushed and j >= self._n - self._df
                                            else "gap")
                 self._state, self._below = "unknown", 0
-                continue
-            g = f - self._zero
-            if self._state == "occupied":
+                self._occ_next = j + 1
+            elif self._state == "occupied":
                 assert ep is not None
-                if g < thr:
-                    self._below += 1
-                    if self._below >= self._hold:
-                        ep.end, ep.right = j - self._below + 1, "empty"
-                        self._state, self._below = "empty", 0
-                else:
-                    self._below = 0
-            elif g >= thr:
-                left = "empty" if self._state == "empty" else "gap"
-                self._episodes.append(_Episode(start=j, left=left, zero_kg=self._zero,
-                                               sec_start=j, sec_cut=j, sec_t_ns=self._time(j),
-                                               sec_left=left))
-                self._state, self._below = "occupied", 0
+                self._occ_next = j + self._occupied(ep, j, f[:m] - self._zero, thr)
             else:
-                self._state = "empty"
-                # Automatic zero tracking, only while the platform is empty: a running mean of the
-                # first empty samples (so a recording that starts with an offset is zeroed within
-                # its first second, not after several time constants), then an exponential average.
-                self._n_empty += 1
-                self._zero += max(self._alpha, 1.0 / self._n_empty) * (f - self._zero)
+                self._occ_next = j + self._empty(j, f[:m], thr)
         if self._flushed:
             ep = self._episodes[-1] if self._episodes and self._episodes[-1].end is None else None
             if ep is not None:
                 ep.end, ep.right = self._n, "flush"
+
+    def _occupied(self, ep: _Episode, j: int, g: np.ndarray, thr: float) -> int:
+        """Consume occupied samples until the platform has been empty ``empty_hold_s``."""
+        below = g < thr
+        pos = np.arange(g.size)
+        last_above = np.maximum.accumulate(np.where(below, -1, pos))
+        run = np.where(last_above >= 0, pos - last_above, pos + 1 + self._below)
+        hit = run >= self._hold
+        if hit.any():
+            k = int(np.argmax(hit))
+            ep.end, ep.right = j + k - self._hold + 1, "empty"
+            self._state, self._below = "empty", 0
+            return k + 1
+        self._below = int(run[-1])
+        return g.size
+
+    def _empty(self, j: int, f: np.ndarray, thr: float) -> int:
+        """Consume empty samples (tracking the zero) until a load comes on; open its episode."""
+        trial = self._zero_sum.copy()
+        sums, counts = trial.update(f)
+        zeros = sums / counts
+        before = np.concatenate(([self._zero], zeros[:-1]))  # the zero each sample is judged by
+        on = f - before >= thr
+        if not on.any():
+            self._zero_sum, self._zero, self._state = trial, float(zeros[-1]), "empty"
+            return f.size
+        k = int(np.argmax(on))
+        if k:
+            self._zero_sum.update(f[:k])
+            self._zero, self._state = float(zeros[k - 1]), "empty"
+        left = "empty" if self._state == "empty" else "gap"
+        self._episodes.append(_Episode(start=j + k, left=left, zero_kg=self._zero,
+                                       sec_start=j + k, sec_cut=j + k, sec_t_ns=self._time(j + k),
+                                       sec_left=left))
+        self._state, self._below = "occupied", 0
+        return k + 1
 
     # ------------------------------------------------------------ decisions
     def _tag_horizon(self) -> int:
@@ -734,15 +805,26 @@ class Segmenter:
 
     def _emit_trace(self) -> None:
         stop = self._det_frontier()
-        while self._trace_next < stop:
-            j = self._trace_next
-            k = j - self._base
-            if k >= 0:
-                z = self._zero_at(j)
-                self._trace.append((self._t[k], self._f[k] - z, self._d[k]))
-            self._trace_next += 1
-        if len(self._trace) > self._trace_max:
-            del self._trace[: len(self._trace) - self._trace_max]
+        j0 = max(self._trace_next, self._base)
+        if stop > j0:
+            sl = slice(j0 - self._base, stop - self._base)
+            zero = np.full(stop - j0, self._zero)
+            for ep in self._episodes:
+                a, b = max(ep.start, j0), min(stop if ep.end is None else ep.end, stop)
+                if a < b:
+                    zero[a - j0 : b - j0] = ep.zero_kg
+            self._trace.append((self._t[sl].copy(), self._f[sl] - zero, self._d[sl].copy()))
+            self._trace_len += stop - j0
+        self._trace_next = max(self._trace_next, stop)
+        while self._trace_len > self._trace_max:
+            excess = self._trace_len - self._trace_max
+            t, f, d = self._trace[0]
+            if t.size <= excess:
+                self._trace.pop(0)
+                self._trace_len -= t.size
+            else:
+                self._trace[0] = (t[excess:], f[excess:], d[excess:])
+                self._trace_len -= excess
         if len(self._transients) > self._trace_max:
             del self._transients[: len(self._transients) - self._trace_max]
 
@@ -760,8 +842,9 @@ class Segmenter:
             keep = min(keep, self._index_at(self._tags[0][0] - self._early_ns) - self._pad - 1)
         drop = keep - self._base
         if drop > 4096:
-            del self._t[:drop], self._raw[:drop], self._f[:drop], self._d[:drop]
             self._base += drop
+            self._off += drop
+            self._view()
 
     # ---------------------------------------------------------- analysis
     def _close(self, ep: _Episode, b: int, right_kind: str) -> tuple[Crossing, int]:

@@ -8,11 +8,11 @@ samples from the window start, a smooth bump that peaks when the step sits in th
 middle of the window; a constant (the body weight) gives zero.  Local maxima of the curve
 are the transients (step on / step off of a pair of legs).
 
-Streaming form: the recursive sliding DFT
-``X_{n+1}(k) = exp(+2 pi i k / L) * (X_n(k) - x[n - L + 1] + x[n + 1])``, O(1) per
-sample.  Every ``resync_every`` samples (counted from the last reset, so independent of
-chunking) ``X`` is recomputed directly from the window, so rounding error of the
-recursion cannot accumulate.
+Streaming form: ``X_n(1)`` is the window sum of ``x[j] * W^{k j}`` (``W = exp(-2 pi i / L)``,
+``j`` counted from the last reset) rotated by ``W^{-k (n - L + 1)}``, and the rotation does not change
+the magnitude; the window sums come from :class:`~services.segment.filters.BlockWindowSum`
+(running sums restarted every ``resync_every`` samples, so rounding error cannot accumulate
+and the output is the same for any chunking), O(1) per sample and vectorised per chunk.
 
 Output convention: ``d[n] = |X_n(1)| / L`` in kg (normalised so that it does not depend
 on ``L``) for the window that *ends* at sample ``n``; it describes the signal at
@@ -32,16 +32,14 @@ between transients is one whole cow is judged elsewhere (``crossings.WholeCowCos
 
 from __future__ import annotations
 
-import cmath
-import math
-from collections import deque
-
 import numpy as np
 from scipy.signal import find_peaks
 
+from services.segment.filters import BlockWindowSum
+
 
 class SlidingDftMagnitude:
-    """Streaming ``|X_n(k)| / L`` over a sliding rectangular window (recursive sliding DFT).
+    """Streaming ``|X_n(k)| / L`` over a sliding rectangular window (sliding DFT, per chunk).
 
     Parameters
     ----------
@@ -50,8 +48,8 @@ class SlidingDftMagnitude:
     k : int, default 1
         DFT bin, ``1 <= k < L`` (the thesis uses the first non-zero bin).
     resync_every : int or None, default None
-        Recompute ``X`` directly every this many samples; ``None`` means ``L``
-        (amortised O(1) per sample).
+        Length of the exact summation blocks (see :class:`BlockWindowSum`); ``None`` means
+        ``L``, and values below ``L`` are raised to ``L``.
 
     Raises
     ------
@@ -70,10 +68,9 @@ class SlidingDftMagnitude:
         if not isinstance(resync_every, (int, np.integer)) or resync_every < 1:
             raise ValueError(f"resync_every must be an integer >= 1, got {resync_every!r}")
         self.window, self.k, self.resync_every = int(window), int(k), int(resync_every)
-        self._rot = cmath.exp(2j * math.pi * self.k / self.window)
-        # twiddles W^{k m}, m = 0..L-1, oldest sample first (definition of X(k), §5.1)
+        # twiddles W^{k m}, m = 0..L-1 (definition of X(k), §5.1)
         self._twiddle = np.exp(-2j * np.pi * self.k * np.arange(self.window) / self.window)
-        self.reset()
+        self._sum = BlockWindowSum(self.window, self.resync_every, np.complex128)
 
     @property
     def delay(self) -> int:
@@ -88,12 +85,7 @@ class SlidingDftMagnitude:
 
     def reset(self) -> None:
         """Forget all past samples; the next ``L - 1`` outputs are NaN (warm-up)."""
-        self._buf: deque[float] = deque([0.0] * self.window, maxlen=self.window)
-        self._x = 0j
-        self._count = 0
-
-    def _direct(self) -> complex:
-        return complex(np.dot(np.fromiter(self._buf, float, self.window), self._twiddle))
+        self._sum.reset()
 
     def update(self, x_chunk: np.ndarray) -> np.ndarray:
         """Feed samples, get the detector values.
@@ -110,17 +102,13 @@ class SlidingDftMagnitude:
 
         """
         x = np.asarray(x_chunk, dtype=np.float64).ravel()
-        return np.fromiter((self.push(v) for v in x.tolist()), dtype=np.float64, count=x.size)
+        phase = (self._sum.count + np.arange(x.size)) % self.window
+        sums, counts = self._sum.update(x * self._twiddle[phase])
+        return np.where(counts >= self.window, np.abs(sums) / self.window, np.nan)
 
     def push(self, v: float) -> float:
         """Feed one finite sample; give ``|X(k)|/L`` for the window ending here (NaN: warm-up)."""
-        old = self._buf[0]
-        self._buf.append(v)
-        self._x = self._rot * (self._x - old + v)
-        self._count += 1
-        if self._count % self.resync_every == 0:
-            self._x = self._direct()
-        return abs(self._x) / self.window if self._count >= self.window else math.nan
+        return float(self.update(np.array([v]))[0])
 
 
 def find_transients(
@@ -242,6 +230,7 @@ class MeanShiftDetector:
             raise ValueError(f"window must be an odd integer >= 3, got {window!r}")
         self.window = int(window)
         self._h = (self.window - 1) // 2
+        self._sum = BlockWindowSum(self._h, self.window)
         self.reset()
 
     @property
@@ -256,28 +245,23 @@ class MeanShiftDetector:
 
     def reset(self) -> None:
         """Forget all past samples; the next ``L - 1`` outputs are NaN (warm-up)."""
-        self._buf: deque[float] = deque([0.0] * self.window, maxlen=self.window)
-        self._s_old = 0.0
-        self._s_new = 0.0
-        self._count = 0
-
-    def push(self, v: float) -> float:
-        """Feed one finite sample; give the mean shift for the window ending here."""
-        buf, h = self._buf, self._h
-        leaving = buf[0]
-        buf.append(v)
-        # after the append: oldest half = [0, h), centre = h, newest half = (h, L)
-        self._s_new += v - buf[h]
-        self._s_old += buf[h - 1] - leaving
-        self._count += 1
-        if self._count % self.window == 0:
-            items = list(buf)
-            self._s_old, self._s_new = math.fsum(items[:h]), math.fsum(items[h + 1 :])
-        if self._count < self.window:
-            return math.nan
-        return abs(self._s_new - self._s_old) / h
+        self._sum.reset()
+        self._recent = np.zeros(0)  # sums of h ending at the last h + 1 samples
 
     def update(self, x_chunk: np.ndarray) -> np.ndarray:
         """Feed samples, get the detector values (NaN in warm-up), shape as input."""
-        x = np.asarray(x_chunk, dtype=np.float64).ravel()
-        return np.fromiter((self.push(v) for v in x.tolist()), dtype=np.float64, count=x.size)
+        h = self._h
+        seen = self._sum.count
+        new, _ = self._sum.update(np.asarray(x_chunk, dtype=np.float64).ravel())
+        ext = np.concatenate((self._recent, new))
+        # the oldest half of the window ending at n is the sum of h ending at n - h - 1
+        n0 = self._recent.size
+        idx = n0 + np.arange(new.size) - h - 1
+        old = ext[np.maximum(idx, 0)]
+        self._recent = ext[-(h + 1):].copy()
+        s = seen + np.arange(new.size)
+        return np.where(s >= self.window - 1, np.abs(new - old) / h, np.nan)
+
+    def push(self, v: float) -> float:
+        """Feed one finite sample; give the mean shift for the window ending here."""
+        return float(self.update(np.array([v]))[0])

@@ -7,10 +7,10 @@ first value of the inverse as the new sample; the window then slides by one samp
 
 The inverse DFT of a spectrum that holds only ``X(0)`` is the constant ``X(0) / L``, and
 ``X(0)`` is the plain sum of the window, so the filter is exactly the rectangular moving
-average of length ``L``.  That identity is what makes it O(1) per sample: a running sum
-updated by the entering and the leaving sample.  The running sum is re-computed exactly
-(``math.fsum``) every ``L`` samples, counted from the last reset, so rounding error cannot
-accumulate and the output does not depend on how the input is cut into chunks.
+average of length ``L``.  Window sums of a stream are computed for a whole chunk at once by
+:class:`BlockWindowSum` (sequential cumulative sums that restart every block of samples,
+counted from the last reset): O(1) per sample in vectorised numpy, rounding error bounded by
+one block, and bit-for-bit the same output however the input is cut into chunks.
 
 Convention (streaming, causal): output ``y[n]`` is the value for the window that *ends*
 at input sample ``n``; it therefore describes the signal at ``n - (L - 1) / 2``.  Use an
@@ -21,8 +21,8 @@ literal definition applied to the shorter window).
 
 from __future__ import annotations
 
+import copy
 import math
-from collections import deque
 
 import numpy as np
 
@@ -59,6 +59,104 @@ def window_samples(rate_hz: float, duration_s: float) -> int:
     return max(n, 1)
 
 
+class BlockWindowSum:
+    """Sums of the last ``window`` values of a stream, for a whole chunk at a time.
+
+    Parameters
+    ----------
+    window : int
+        Window length ``L`` in samples, >= 1.
+    block : int or None, default None
+        Length of the summation blocks, counted from the last reset; ``None`` means ``L``,
+        and a value below ``L`` is raised to ``L``.
+    dtype : numpy dtype, default float64
+        ``float64`` or ``complex128`` (the sliding DFT sums phase-rotated samples).
+
+    Notes
+    -----
+    Sample ``s`` (counted from the reset) lies in block ``k = s // B``.  ``H(s)`` is the
+    running sum from the block's first sample to ``s``, a sequential cumulative sum, so its
+    value does not depend on chunking.  The window ending at ``s`` reaches back at most into
+    block ``k - 1`` (``B >= L``)::
+
+        S(s) = H(s) - H(s - L)                       if s - L is in block k
+        S(s) = H(s) + (T(k - 1) - H(s - L))          otherwise (T = the block's total)
+
+    and ``S(s) = H(s)`` while fewer than ``L`` samples have been seen.  Rounding error is that
+    of a sum over at most two blocks, whatever the length of the stream.
+    """
+
+    def __init__(self, window: int, block: int | None = None, dtype: type = np.float64) -> None:
+        if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 1:
+            raise ValueError(f"window must be an integer >= 1, got {window!r}")
+        self.window = int(window)
+        self.block = max(int(block) if block is not None else self.window, self.window)
+        self.dtype = np.dtype(dtype)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget all values (the next window sums start from an empty window)."""
+        self.count = 0
+        self._h = self.dtype.type(0)
+        self._hist = np.zeros(0, self.dtype)  # H of the last L values
+
+    def copy(self) -> BlockWindowSum:
+        """An independent copy (to try a chunk without committing it)."""
+        return copy.copy(self)
+
+    def _prefix(self, x: np.ndarray) -> np.ndarray:
+        """In-block running sums ``H`` of the new values (continuing the open block)."""
+        n, B = x.size, self.block
+        out = np.empty(n, self.dtype)
+        p0 = self.count % B
+        m0 = min(n, B - p0) if p0 else 0
+        if m0:
+            out[:m0] = np.cumsum(np.concatenate(([self._h], x[:m0])))[1:]
+        full = (n - m0) // B
+        if full:
+            e = m0 + full * B
+            out[m0:e] = np.cumsum(x[m0:e].reshape(full, B), axis=1).ravel()
+        else:
+            e = m0
+        if e < n:
+            out[e:] = np.cumsum(x[e:])
+        return out
+
+    def update(self, x_chunk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Add values; get, for each, the sum of the window ending at it and the window's length.
+
+        Parameters
+        ----------
+        x_chunk : numpy.ndarray, shape (n,)
+            New values (finite; the caller handles gaps with :meth:`reset`).
+
+        Returns
+        -------
+        sums : numpy.ndarray, shape (n,)
+            Sum of the last ``min(L, seen)`` values up to and including each one.
+        counts : numpy.ndarray, shape (n,), int64
+            Number of values in each window, ``min(L, seen)``.
+        """
+        x = np.asarray(x_chunk, dtype=self.dtype).ravel()
+        n, L, B = x.size, self.window, self.block
+        if n == 0:
+            return np.zeros(0, self.dtype), np.zeros(0, np.int64)
+        h = self._prefix(x)
+        ext = np.concatenate((self._hist, h))
+        nh = self._hist.size
+        s = self.count + np.arange(n)
+        p = s % B
+        e = nh + np.arange(n)
+        u = np.maximum(e - L, 0)
+        prev_total = ext[np.maximum(e - p - 1, 0)]
+        term = np.where(p >= L, ext[u], ext[u] - prev_total)
+        sums = np.where(s >= L, h - term, h)
+        self.count += n
+        self._h = h[-1]
+        self._hist = ext[-L:].copy()
+        return sums, np.minimum(s + 1, L)
+
+
 class ZeroFrequencyFilter:
     """Streaming §5.1 noise filter (zero-frequency sliding DFT = moving average).
 
@@ -74,17 +172,14 @@ class ZeroFrequencyFilter:
 
     Notes
     -----
-    State (the last ``L`` samples and their running sum) lives in the object; call
-    :meth:`reset` after a gap in the input.  Cost is O(1) per sample plus an exact
-    ``fsum`` of the window once every ``L`` samples (amortised O(1)).
+    State (the running sums of :class:`BlockWindowSum`) lives in the object; call
+    :meth:`reset` after a gap in the input.
 
     """
 
     def __init__(self, window: int) -> None:
-        if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 1:
-            raise ValueError(f"window must be an integer >= 1, got {window!r}")
-        self.window = int(window)
-        self.reset()
+        self._sum = BlockWindowSum(window)
+        self.window = self._sum.window
 
     @property
     def delay(self) -> int:
@@ -93,9 +188,12 @@ class ZeroFrequencyFilter:
 
     def reset(self) -> None:
         """Forget all past samples (start again as if nothing had been fed)."""
-        self._buf: deque[float] = deque()
-        self._sum = 0.0
-        self._count = 0  # samples since reset; decides when to resynchronise
+        self._sum.reset()
+
+    @property
+    def count(self) -> int:
+        """Samples fed since the last reset."""
+        return self._sum.count
 
     def update(self, x_chunk: np.ndarray) -> np.ndarray:
         """Feed samples, get the filtered samples.
@@ -111,23 +209,14 @@ class ZeroFrequencyFilter:
             ``y[i]`` = mean of the (up to ``L``) samples ending at ``x_chunk[i]``.
 
         """
-        x = np.asarray(x_chunk, dtype=np.float64).ravel()
-        return np.fromiter((self.push(v) for v in x.tolist()), dtype=np.float64, count=x.size)
+        sums, counts = self._sum.update(x_chunk)
+        return sums / counts
 
     def push(self, v: float) -> float:
         """Feed one finite sample (kg); return the filtered value for the window ending at it."""
-        buf = self._buf
-        buf.append(v)
-        self._sum += v
-        if len(buf) > self.window:
-            self._sum -= buf.popleft()
-        self._count += 1
-        if self._count % self.window == 0:
-            # exact re-summation: bounded error, and identical for any chunking
-            self._sum = math.fsum(buf)
-        return self._sum / len(buf)
+        return float(self.update(np.array([v]))[0])
 
     @property
     def full(self) -> bool:
         """True once ``L`` samples have been seen since the last reset."""
-        return len(self._buf) == self.window
+        return self._sum.count >= self.window
