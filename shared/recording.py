@@ -14,6 +14,7 @@ A crash must lose at most about one second: the recorder closes the open chunk e
 from __future__ import annotations
 
 import logging
+import struct
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -21,7 +22,11 @@ from pathlib import Path
 from typing import BinaryIO, NamedTuple
 
 import numpy as np
+from mcap.data_stream import ReadDataStream
 from mcap.reader import NonSeekingReader, make_reader
+from mcap.records import Chunk
+from mcap.stream_reader import get_chunk_data_stream
+from mcap.summary import Summary
 from mcap.writer import Writer
 
 from shared import messages as m
@@ -308,6 +313,57 @@ def _records(reader_iter: Iterator) -> Iterator[Record]:
         )
 
 
+_RECORD_HEAD = struct.Struct("<BQ")  # opcode, length
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_OP_MESSAGE = 0x05
+
+
+def _indexed_records(f: BinaryIO, summary: Summary, topics: list[str] | None) -> Iterator[Record]:
+    """The messages of an indexed file in file order, each chunk parsed in one pass.
+
+    The same records, in the same order, as ``SeekingReader.iter_messages(log_time_order=False)``
+    gives (a test holds them equal), at a fraction of the cost: mcap's reader builds a Python
+    object per record and passes each message through a queue, ~20 us a message, a fifth of
+    the time ``walkweigh process`` took for a day.  Chunk records are read and decompressed by
+    mcap's own code.  The chunk index must list, in file order and without overlap, chunk
+    records of the lengths it gives (else ``ValueError`` before any message); a chunk is
+    parsed whole before its messages are given, so a damaged one (whatever its decompressor
+    raises) gives none, and the caller can go on in file order from the chunks before it.
+    """
+    channels = {cid: (ch.topic, summary.schemas[ch.schema_id].name if ch.schema_id else "",
+                      ch.message_encoding) for cid, ch in summary.channels.items()}
+    wanted = set(topics) if topics else None
+    end = 0
+    for index in summary.chunk_indexes:
+        f.seek(index.chunk_start_offset)
+        head = f.read(_RECORD_HEAD.size)
+        if (index.chunk_start_offset < end or len(head) < _RECORD_HEAD.size
+                or _RECORD_HEAD.unpack(head) != (0x06, index.chunk_length - _RECORD_HEAD.size)):
+            raise ValueError(f"chunk index does not match the chunk at {index.chunk_start_offset}")
+        end = index.chunk_start_offset + index.chunk_length
+    for index in summary.chunk_indexes:
+        f.seek(index.chunk_start_offset + _RECORD_HEAD.size)
+        stream, size = get_chunk_data_stream(Chunk.read(ReadDataStream(f)))
+        data = stream.read(size)
+        found: list[Record] = []
+        pos = 0
+        while pos < size:
+            op, length = _RECORD_HEAD.unpack_from(data, pos)
+            body = pos + _RECORD_HEAD.size
+            pos = body + length
+            if op != _OP_MESSAGE:
+                continue
+            if pos > size:
+                raise ValueError(f"a message runs past the end of chunk {index.chunk_start_offset}")
+            cid, _seq, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, body)
+            topic, schema, encoding = channels[cid]
+            if wanted is None or topic in wanted:
+                found.append(Record(topic=topic, schema=schema, log_time_ns=log_time,
+                                    publish_time_ns=publish_time,
+                                    data=data[body + _MESSAGE_HEAD.size : pos], message_encoding=encoding))
+        yield from found
+
+
 @dataclass
 class ReadReport:
     """What reading a recording found besides the messages.
@@ -357,7 +413,7 @@ def read_records(path: str | Path, topics: list[str] | None = None,
         done = 0
         if summary_ok:
             try:
-                for rec in _records(reader.iter_messages(topics=topics, log_time_order=False)):
+                for rec in _indexed_records(f, reader.get_summary(), topics):
                     yield rec
                     done += 1
                 return

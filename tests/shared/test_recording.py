@@ -43,6 +43,45 @@ def test_written_file_reads_back_with_the_mcap_reader(tmp_path):
         assert msg.log_time == _batch(7).t_ns and msg.sequence == 7
 
 
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_fast_chunk_parser_gives_what_the_mcap_reader_gives(tmp_path, compression):
+    """read_records parses chunks itself (speed); mcap's reader is the reference."""
+    from mcap.writer import CompressionType, Writer
+
+    path = tmp_path / "many.mcap"
+    tags = KEYS["tags"].expr("hof", "w1")
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=4096, compression=CompressionType[compression.upper()])
+        w.start()
+        sid = w.register_schema(m.SampleBatch.SCHEMA, "jsonschema", m.schema_json(m.SampleBatch))
+        tid = w.register_schema(m.TagRead.SCHEMA, "jsonschema", m.schema_json(m.TagRead))
+        cs = w.register_channel(TOPIC, "json", sid)
+        ct = w.register_channel(tags, "json", tid)
+        cf = w.register_channel("/foreign", "cbor", 0)
+        for i in range(300):
+            b = _batch(i)
+            w.add_message(cs, log_time=b.t_ns + 7, data=m.encode(b), publish_time=b.t_ns, sequence=i)
+            if i % 7 == 0:
+                w.add_message(ct, log_time=b.t_ns, publish_time=b.t_ns - 5, sequence=i, data=m.encode(
+                    m.TagRead(seq=i, t_ns=b.t_ns, scale="w1", tag="982000001088420")))
+            if i % 50 == 0:
+                w.add_message(cf, log_time=i, publish_time=i, data=bytes([i % 256]) * i)
+        w.finish()
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+        assert len(summary.chunk_indexes) > 10
+        want = [(c.topic, s.name if s else "", msg.log_time, msg.publish_time, bytes(msg.data),
+                 c.message_encoding)
+                for s, c, msg in make_reader(f).iter_messages(log_time_order=False)]
+    report = ReadReport()
+    got = [(r.topic, r.schema, r.log_time_ns, r.publish_time_ns, r.data, r.message_encoding)
+           for r in read_records(path, report=report)]
+    assert got == want and not report.truncated
+    assert [g for g in got if g[0] == tags] == [
+        (r.topic, r.schema, r.log_time_ns, r.publish_time_ns, r.data, r.message_encoding)
+        for r in read_records(path, topics=[tags])]
+
+
 def test_killed_writer_loses_at_most_the_unflushed_part(tmp_path):
     path = tmp_path / "killed.mcap"
     w = McapWriter(path)
