@@ -13,8 +13,10 @@ in ``(W, a, b)``; it is solved as a Bayesian linear regression with a flat prior
 zero-mean Gaussian prior on the harmonic amplitudes (scale ``amplitude_prior`` times the mean
 force). The prior is what keeps the estimator graceful when the interval covers less than a cycle:
 then the data cannot separate a slow oscillation from the mean, and the estimate shrinks towards
-the plain mean instead of exploding. ``f_b`` is chosen by the Bayesian evidence on a grid (which
-penalises the extra freedom of low base frequencies) and refined by a bounded scalar search.
+the plain mean instead of exploding. The evidence (which penalises the extra freedom of low base
+frequencies) is computed on a frequency grid; ``W`` is averaged over the grid weighted by it
+(Bayesian model averaging), and the most probable grid frequency gives the harmonic amplitudes.
+All grid frequencies are solved at once, as stacked small linear systems.
 
 The uncertainty is the posterior standard deviation of ``W`` with the noise variance estimated from
 the residuals, inflated by ``sqrt(n / n_eff)`` of the residuals so unmodelled, correlated residuals
@@ -123,50 +125,77 @@ class HarmonicFit:
     log_evidence: float
 
 
-def _design(t: np.ndarray, f_hz: float, k: int) -> np.ndarray:
-    w = 2.0 * np.pi * f_hz * t
-    cols = [np.ones_like(t)]
+#: Largest number of design-matrix elements (grid points x samples x parameters) built at once; the
+#: frequency grid is solved in chunks of at most this size, so memory stays bounded (~8 MB) for long
+#: intervals while short ones are solved in one batch.
+_BATCH_ELEMENTS = 1_000_000
+
+
+def _design(t: np.ndarray, f_hz: np.ndarray, k: int) -> np.ndarray:
+    """Design matrices ``[1, cos(h w t), sin(h w t)]_{h=1..k}`` for each frequency: shape (G, n, 2k+1)."""
+    w = (2.0 * np.pi * f_hz)[:, None] * t
+    phi = np.empty((f_hz.size, t.size, 2 * k + 1))
+    phi[:, :, 0] = 1.0
     for h in range(1, k + 1):
-        cols.append(np.cos(h * w))
-        cols.append(np.sin(h * w))
-    return np.column_stack(cols)
+        phi[:, :, 2 * h - 1] = np.cos(h * w)
+        phi[:, :, 2 * h] = np.sin(h * w)
+    return phi
 
 
 def _solve(
-    t: np.ndarray, y: np.ndarray, f_hz: float, k: int, prior_sd: float
-) -> tuple[float, np.ndarray, np.ndarray, float]:
-    """Solve the Bayesian linear model at one frequency; return evidence, coefs, cov, rss."""
+    t: np.ndarray, y: np.ndarray, f_hz: np.ndarray, k: int, prior_sd: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Solve the Bayesian linear model at every frequency of ``f_hz`` at once.
+
+    Every step is a stacked (batched) numpy/LAPACK call on one small matrix per frequency, so each
+    frequency gets exactly the numbers a separate solve would give.
+
+    Returns
+    -------
+    log_ev : numpy.ndarray, shape (G,)
+        Log evidence at each frequency (up to a constant).
+    m : numpy.ndarray, shape (G, p)
+        Posterior mean of ``(W, a_1, b_1, ...)``.
+    var_w : numpy.ndarray, shape (G,)
+        Posterior variance of ``W``.
+    rss : numpy.ndarray, shape (G,)
+        Residual sum of squares.
+
+    """
     phi = _design(t, f_hz, k)
-    n, p = phi.shape
+    g, n, p = phi.shape
     # The constant gets a vague prior (1e3 x the harmonics') so it is effectively free.
     prior_prec = np.full(p, 1.0 / prior_sd**2)
     prior_prec[0] = 1.0 / (1e3 * prior_sd) ** 2
-    gram = phi.T @ phi
-    rhs = phi.T @ y
+    prior_diag = np.diag(prior_prec)
+    phi_t = phi.transpose(0, 2, 1)
+    gram = phi_t @ phi
+    rhs = phi_t @ y
+
+    def posterior(sigma2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        a = gram / sigma2[:, None, None] + prior_diag
+        m = np.linalg.solve(a, (rhs / sigma2[:, None])[:, :, None])
+        r = y - (phi @ m)[:, :, 0]
+        rss = (r[:, None, :] @ r[:, :, None])[:, 0, 0]
+        return a, m[:, :, 0], rss
+
     # Noise variance by fixed-point on the residuals (two passes are enough for the evidence).
-    sigma2 = max(float(np.var(y)) * 0.1, 1e-12)
+    sigma2 = np.full(g, max(float(np.var(y)) * 0.1, 1e-12))
     for _ in range(3):
-        a = gram / sigma2 + np.diag(prior_prec)
-        chol = np.linalg.cholesky(a)
-        m = np.linalg.solve(a, rhs / sigma2)
-        r = y - phi @ m
-        rss = float(r @ r)
-        gamma = p - float(np.sum(prior_prec * np.diag(np.linalg.inv(a))))
-        sigma2 = max(rss / max(n - gamma, 1.0), 1e-12)
-    a = gram / sigma2 + np.diag(prior_prec)
+        a, m, rss = posterior(sigma2)
+        gamma = p - np.sum(prior_prec * np.diagonal(np.linalg.inv(a), axis1=1, axis2=2), axis=1)
+        sigma2 = np.maximum(rss / np.maximum(n - gamma, 1.0), 1e-12)
+    a, m, rss = posterior(sigma2)
     chol = np.linalg.cholesky(a)
-    m = np.linalg.solve(a, rhs / sigma2)
-    r = y - phi @ m
-    rss = float(r @ r)
-    cov = np.linalg.inv(a)
+    var_w = np.linalg.inv(a)[:, 0, 0]
     log_ev = (
         -0.5 * rss / sigma2
-        - 0.5 * float(np.sum(prior_prec * m**2))
-        - float(np.sum(np.log(np.diag(chol))))
+        - 0.5 * np.sum(prior_prec * m**2, axis=1)
+        - np.sum(np.log(np.diagonal(chol, axis1=1, axis2=2)), axis=1)
         + 0.5 * float(np.sum(np.log(prior_prec)))
         - 0.5 * n * np.log(sigma2)
     )
-    return log_ev, m, cov, rss
+    return log_ev, m, var_w, rss
 
 
 def fit_harmonics(
@@ -201,24 +230,24 @@ def fit_harmonics(
     span = max(float(t[-1] - t[0]), 1e-6)
     # Grid resolution 1/(oversampling * K * span): a base-frequency error below it moves the phase
     # of the highest harmonic over the interval by less than 2 pi / oversampling, so no evidence
-    # peak falls between grid points; the scalar search refines the winner.
+    # peak falls between grid points (no finer search follows: the average over the grid needs none).
     df = 1.0 / (params.grid_oversampling * k * span)
     grid = np.arange(params.f_min_hz, params.f_max_hz + 0.5 * df, df)
-    sols = [_solve(t0, y, f, k, prior_sd) for f in grid]
-    ev = np.array([s[0] for s in sols])
+    chunk = max(1, _BATCH_ELEMENTS // (n * (2 * k + 1)))
+    parts = [_solve(t0, y, grid[j:j + chunk], k, prior_sd) for j in range(0, grid.size, chunk)]
+    ev, ms, v_f, rsss = (np.concatenate(c) for c in zip(*parts, strict=True))
     i = int(np.argmax(ev))
     # Average over the frequency posterior instead of trusting its peak: with only a cycle or two
     # in the interval several frequencies explain the data about equally well, and their spread
     # of W is the honest uncertainty (Bayesian model averaging over the grid).
     post = np.exp(ev - ev[i])
     post /= post.sum()
-    w_f = np.array([s[1][0] for s in sols])
-    v_f = np.array([s[2][0, 0] for s in sols])
+    w_f = np.ascontiguousarray(ms[:, 0])
     w_bma = float(post @ w_f)
     var_bma = float(post @ (v_f + (w_f - w_bma) ** 2))
     best_f = float(grid[i])
-    log_ev, m, cov, rss = sols[i]
-    resid = y - _design(t0, best_f, k) @ m
+    m, rss = ms[i], float(rsss[i])
+    resid = y - _design(t0, grid[i:i + 1], k)[0] @ m
     amps = np.hypot(m[1::2], m[2::2])
     return HarmonicFit(
         weight_kg=w_bma,
@@ -227,7 +256,7 @@ def fit_harmonics(
         amplitudes_kg=amps,
         residual_rms_kg=float(np.sqrt(rss / n)),
         n_eff=effective_sample_count(resid),
-        log_evidence=float(log_ev),
+        log_evidence=float(ev[i]),
     )
 
 
