@@ -16,7 +16,9 @@ then the data cannot separate a slow oscillation from the mean, and the estimate
 the plain mean instead of exploding. The evidence (which penalises the extra freedom of low base
 frequencies) is computed on a frequency grid; ``W`` is averaged over the grid weighted by it
 (Bayesian model averaging), and the most probable grid frequency gives the harmonic amplitudes.
-All grid frequencies are solved at once, as stacked small linear systems.
+All grid frequencies are solved in one batch, each by one
+eigendecomposition of its normal matrix, which makes the noise-variance fixed point closed-form
+(see ``_solve``).
 
 The uncertainty is the posterior standard deviation of ``W`` with the noise variance estimated from
 the residuals, inflated by ``sqrt(n / n_eff)`` of the residuals so unmodelled, correlated residuals
@@ -131,24 +133,40 @@ class HarmonicFit:
 _BATCH_ELEMENTS = 1_000_000
 
 
-def _design(t: np.ndarray, f_hz: np.ndarray, k: int) -> np.ndarray:
-    """Design matrices ``[1, cos(h w t), sin(h w t)]_{h=1..k}`` for each frequency: shape (G, n, 2k+1)."""
-    w = (2.0 * np.pi * f_hz)[:, None] * t
-    phi = np.empty((f_hz.size, t.size, 2 * k + 1))
+def _design(t: np.ndarray, f0_hz: float, df_hz: float, g: int, k: int) -> np.ndarray:
+    """Design matrices ``[1, cos(h w t), sin(h w t)]_{h=1..k}`` at ``f = f0_hz + i df_hz``, ``i < g``.
+
+    Shape (g, n, 2k+1). The phasors ``exp(2 pi i f t)`` of the uniform grid are products of a
+    phasor at every ``b``-th grid frequency and one of the ``b`` offsets ``j df_hz`` (``b ~ sqrt(g)``),
+    and the harmonics are its powers: ~2 sqrt(g) instead of 2 k g sines and cosines per sample,
+    each entry within a few units in the last place of the directly evaluated one.
+    """
+    b = max(1, int(np.ceil(np.sqrt(g))))
+    anchors = np.exp(2j * np.pi * (f0_hz + df_hz * np.arange(0, g, b))[:, None] * t)
+    offsets = np.exp(2j * np.pi * (df_hz * np.arange(b))[:, None] * t)
+    z = (anchors[:, None, :] * offsets[None, :, :]).reshape(-1, t.size)[:g]
+    phi = np.empty((g, t.size, 2 * k + 1))
     phi[:, :, 0] = 1.0
+    zh = z
     for h in range(1, k + 1):
-        phi[:, :, 2 * h - 1] = np.cos(h * w)
-        phi[:, :, 2 * h] = np.sin(h * w)
+        if h > 1:
+            zh = zh * z
+        phi[:, :, 2 * h - 1] = zh.real
+        phi[:, :, 2 * h] = zh.imag
     return phi
 
 
 def _solve(
-    t: np.ndarray, y: np.ndarray, f_hz: np.ndarray, k: int, prior_sd: float
+    t: np.ndarray, y: np.ndarray, f0_hz: float, df_hz: float, g: int, k: int, prior_sd: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Solve the Bayesian linear model at every frequency of ``f_hz`` at once.
+    """Solve the Bayesian linear model at the ``g`` frequencies ``f0_hz + i df_hz`` at once.
 
-    Every step is a stacked (batched) numpy/LAPACK call on one small matrix per frequency, so each
-    frequency gets exactly the numbers a separate solve would give.
+    At each frequency the posterior precision is ``A = Phi'Phi / s2 + diag(prior)`` with the noise
+    variance ``s2`` found by a fixed point. The harmonics share one prior precision ``d`` and the
+    constant has ``d0``, so ``A = (Phi'Phi + s2 d I) / s2 + (d0 - d) e0 e0'``: one eigendecomposition
+    ``Phi'Phi = Q diag(lam) Q'`` per frequency gives ``(Phi'Phi + s2 d I)^-1`` for every ``s2`` in
+    closed form, and the rank-one term follows by Sherman-Morrison (inverse) and the matrix
+    determinant lemma (evidence). All frequencies are vectors of one batch; no solve per step.
 
     Returns
     -------
@@ -162,40 +180,51 @@ def _solve(
         Residual sum of squares.
 
     """
-    phi = _design(t, f_hz, k)
-    g, n, p = phi.shape
+    phi = _design(t, f0_hz, df_hz, g, k)
+    n, p = phi.shape[1:]
     # The constant gets a vague prior (1e3 x the harmonics') so it is effectively free.
-    prior_prec = np.full(p, 1.0 / prior_sd**2)
-    prior_prec[0] = 1.0 / (1e3 * prior_sd) ** 2
-    prior_diag = np.diag(prior_prec)
+    d = 1.0 / prior_sd**2
+    d0 = 1.0 / (1e3 * prior_sd) ** 2
+    c = d0 - d
+    prior_prec = np.full(p, d)
+    prior_prec[0] = d0
     phi_t = phi.transpose(0, 2, 1)
-    gram = phi_t @ phi
-    rhs = phi_t @ y
+    lam, q = np.linalg.eigh(phi_t @ phi)  # (G, p), (G, p, p): Phi'Phi = q diag(lam) q'
+    lam = np.maximum(lam, 0.0)  # a Gram matrix is positive semi-definite
+    u = np.einsum("gij,gi->gj", q, phi_t @ y)  # q' Phi'y
+    q0 = q[:, 0, :]  # q' e0
+    q_sq = q**2
 
-    def posterior(sigma2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        a = gram / sigma2[:, None, None] + prior_diag
-        m = np.linalg.solve(a, (rhs / sigma2[:, None])[:, :, None])
-        r = y - (phi @ m)[:, :, 0]
-        rss = (r[:, None, :] @ r[:, :, None])[:, 0, 0]
-        return a, m[:, :, 0], rss
+    def posterior(sigma2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Posterior mean, diag(A^-1), 1 + c e0'B^-1 e0 (B = A without the rank-one term), rss."""
+        w = 1.0 / (lam + (sigma2 * d)[:, None])  # B^-1 = s2 q diag(w) q'
+        zu, zq = w * u, w * q0
+        b00 = sigma2 * np.sum(q0 * zq, axis=1)  # e0'B^-1 e0
+        den = 1.0 + c * b00
+        beta = c * sigma2 * np.sum(q0 * zu, axis=1) / den
+        m = np.einsum("gij,gj->gi", q, zu - beta[:, None] * zq)
+        b_e0 = sigma2[:, None] * np.einsum("gij,gj->gi", q, zq)  # B^-1 e0
+        diag = sigma2[:, None] * np.einsum("gij,gj->gi", q_sq, w) - c * b_e0**2 / den[:, None]
+        r = y - np.einsum("gnp,gp->gn", phi, m)
+        return m, diag, den, np.einsum("gn,gn->g", r, r)
 
     # Noise variance by fixed-point on the residuals (two passes are enough for the evidence).
     sigma2 = np.full(g, max(float(np.var(y)) * 0.1, 1e-12))
     for _ in range(3):
-        a, m, rss = posterior(sigma2)
-        gamma = p - np.sum(prior_prec * np.diagonal(np.linalg.inv(a), axis1=1, axis2=2), axis=1)
+        m, diag, den, rss = posterior(sigma2)
+        gamma = p - diag @ prior_prec
         sigma2 = np.maximum(rss / np.maximum(n - gamma, 1.0), 1e-12)
-    a, m, rss = posterior(sigma2)
-    chol = np.linalg.cholesky(a)
-    var_w = np.linalg.inv(a)[:, 0, 0]
+    m, diag, den, rss = posterior(sigma2)
+    # log det A = sum log(lam / s2 + d) + log(1 + c e0'B^-1 e0)
+    log_det = np.sum(np.log(lam / sigma2[:, None] + d), axis=1) + np.log(den)
     log_ev = (
         -0.5 * rss / sigma2
-        - 0.5 * np.sum(prior_prec * m**2, axis=1)
-        - np.sum(np.log(np.diagonal(chol, axis1=1, axis2=2)), axis=1)
+        - 0.5 * (m**2 @ prior_prec)
+        - 0.5 * log_det
         + 0.5 * float(np.sum(np.log(prior_prec)))
         - 0.5 * n * np.log(sigma2)
     )
-    return log_ev, m, var_w, rss
+    return log_ev, m, diag[:, 0], rss
 
 
 def fit_harmonics(
@@ -234,7 +263,8 @@ def fit_harmonics(
     df = 1.0 / (params.grid_oversampling * k * span)
     grid = np.arange(params.f_min_hz, params.f_max_hz + 0.5 * df, df)
     chunk = max(1, _BATCH_ELEMENTS // (n * (2 * k + 1)))
-    parts = [_solve(t0, y, grid[j:j + chunk], k, prior_sd) for j in range(0, grid.size, chunk)]
+    parts = [_solve(t0, y, params.f_min_hz + j * df, df, min(chunk, grid.size - j), k, prior_sd)
+             for j in range(0, grid.size, chunk)]
     ev, ms, v_f, rsss = (np.concatenate(c) for c in zip(*parts, strict=True))
     i = int(np.argmax(ev))
     # Average over the frequency posterior instead of trusting its peak: with only a cycle or two
@@ -247,7 +277,7 @@ def fit_harmonics(
     var_bma = float(post @ (v_f + (w_f - w_bma) ** 2))
     best_f = float(grid[i])
     m, rss = ms[i], float(rsss[i])
-    resid = y - _design(t0, grid[i:i + 1], k)[0] @ m
+    resid = y - _design(t0, best_f, df, 1, k)[0] @ m
     amps = np.hypot(m[1::2], m[2::2])
     return HarmonicFit(
         weight_kg=w_bma,

@@ -121,6 +121,24 @@ def _sliding_means(x: np.ndarray, window: float) -> np.ndarray:
     return (c_end - c[starts.astype(int)]) / window
 
 
+def _difference_function(x: np.ndarray, lags: np.ndarray) -> np.ndarray:
+    """YIN's ``d(tau) = mean_t (x[t + tau] - x[t])**2`` at every lag of ``lags`` (1 <= lag < n).
+
+    Expanded, ``sum_t (x[t + tau] - x[t])**2 = E(tau, n) + E(0, n - tau) - 2 r(tau)``, with ``E(a, b)``
+    the energy of ``x[a:b]`` (a running sum of squares) and ``r`` the autocorrelation, so all lags
+    cost one FFT instead of one pass over the interval each. ``d`` does not change when a constant
+    is added to ``x``, so the mean is removed first: the cancellation then costs an absolute error of
+    about 1e-16 of the oscillation's energy (the direct sums agree to ~1e-12 relative at the dip).
+    """
+    n = x.size
+    c = x - np.mean(x)
+    energy = np.concatenate(([0.0], np.cumsum(c * c)))
+    spec = np.fft.rfft(c, 2 * n)
+    r = np.fft.irfft(spec.real**2 + spec.imag**2, 2 * n)[lags]
+    sums = (energy[n] - energy[lags]) + energy[n - lags] - 2.0 * r
+    return np.maximum(sums, 0.0) / (n - lags)
+
+
 def fit_cycles(
     force_kg: np.ndarray, rate_hz: float, params: CycleParams = CycleParams()
 ) -> CycleFit | None:
@@ -152,7 +170,7 @@ def fit_cycles(
         return None
     lags = np.arange(lag_min - 1, lag_max + 2)
     lags = lags[(lags >= 1) & (lags < n - 1)]
-    d = np.array([np.mean((x[lag:] - x[:-lag]) ** 2) for lag in lags])
+    d = _difference_function(x, lags)
     inner = (lags >= lag_min) & (lags <= lag_max)
     ref = float(np.mean(d[inner]))
     if ref <= 0.0:

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from services.estimate.core import ESTIMATORS, estimate
-from services.estimate.periodic import CycleParams, _sliding_means, fit_cycles
+from services.estimate.periodic import CycleParams, _difference_function, _sliding_means, fit_cycles
 
 
 def _pulses(rate, tc, period=0.61, weight=640.0, noise=0.5, seed=0):
@@ -89,3 +89,89 @@ def test_sub_period_interval_is_low_confidence():
     est = estimate(x, 100.0, "cycles")
     assert est.status == "low_confidence"
     assert "no clear gait period" in est.reason
+
+
+# --- The fast difference function pinned to the direct sums --------------------------------------
+# The reference is YIN's d(tau) as first written, one pass over the interval per lag, and the
+# whole-cycle fit built on it. The fast path (energies and one FFT autocorrelation) must give the
+# same period and weight; an "optimisation" that changes them beyond rounding fails here.
+
+
+def _reference_fit_cycles(x, rate_hz, params):
+    """(period_s, n_periods, weight_kg, spread_kg, dip_ratio, aperiodic_sd_kg) or None."""
+    n = x.size
+    lag_min = max(2, int(np.floor(params.period_min_s * rate_hz)))
+    lag_max = min(int(np.ceil(params.period_max_s * rate_hz)), int(np.floor(n / (1.0 + params.min_overlap))))
+    if lag_max < lag_min + 2:
+        return None
+    lags = np.arange(lag_min - 1, lag_max + 2)
+    lags = lags[(lags >= 1) & (lags < n - 1)]
+    d = np.array([np.mean((x[lag:] - x[:-lag]) ** 2) for lag in lags])
+    inner = (lags >= lag_min) & (lags <= lag_max)
+    ref = float(np.mean(d[inner]))
+    if ref <= 0.0:
+        return None
+    cand = np.flatnonzero(inner)
+    i = int(cand[np.argmin(d[cand])])
+    if d[i] / ref > params.max_dip_ratio:
+        return None
+    lag = float(lags[i])
+    if 0 < i < lags.size - 1:
+        y0, y1, y2 = d[i - 1], d[i], d[i + 1]
+        den = y0 - 2.0 * y1 + y2
+        if den > 0.0:
+            lag += float(np.clip(0.5 * (y0 - y2) / den, -0.5, 0.5))
+    k = max(1, int(np.floor(n / (lag * (1.0 + params.min_overlap)))))
+    w = k * lag
+    means = [(x[s : s + int(w)].sum() + (w - int(w)) * x[s + int(w)]) / w if s + int(w) < n
+             else x[s : s + int(w)].sum() / w for s in range(int(np.floor(n - w)) + 1)]
+    return lag / rate_hz, k, float(np.mean(means)), float(np.std(means)), float(d[i] / ref), float(np.sqrt(d[i] / 2))
+
+
+def _pinning_cases():
+    from dataclasses import replace
+
+    from services.acquire.simulator import SimParams, simulate_session
+
+    cases = []
+    for rate, seed in ((100.0, 21), (50.0, 22), (200.0, 23)):
+        s = simulate_session(seed, 12, replace(SimParams(), rate_hz=rate))
+        for c in s.cows:
+            if c.alone_full_s:
+                a, b = max(c.alone_full_s, key=lambda iv: iv[1] - iv[0])
+                x = s.force_kg[int(np.ceil(a * rate)) : int(np.floor(b * rate)) + 1]
+                cases.append((x, rate, f"sim {rate:g} Hz seed {seed}"))
+    for seed, (tc, period, noise) in enumerate([(1.45, 0.61, 0.5), (3.2, 0.74, 0.05), (0.9, 0.41, 3.0),
+                                                (4.8, 1.3, 1.0), (2.0, 0.5, 0.0)]):
+        cases.append((_pulses(100.0, tc, period=period, noise=noise, seed=seed), 100.0, f"pulses {tc} s"))
+    cases.append((np.tile([650.0, 700.0, 640.0, 600.0, 610.0], 40), 20.0, "exactly periodic"))
+    return cases
+
+
+def test_fast_fit_equals_the_direct_computation():
+    n_fit = 0
+    for x, rate, label in _pinning_cases():
+        ref = _reference_fit_cycles(x, rate, CycleParams())
+        fit = fit_cycles(x, rate)
+        assert (fit is None) == (ref is None), label
+        if ref is None:
+            continue
+        n_fit += 1
+        period, k, weight, spread, dip, aperiodic = ref
+        assert fit.period_s == pytest.approx(period, rel=1e-9), label
+        assert fit.n_periods == k, label
+        assert fit.weight_kg == pytest.approx(weight, rel=1e-12), label
+        assert fit.spread_kg == pytest.approx(spread, rel=1e-6, abs=1e-9), label
+        assert fit.dip_ratio == pytest.approx(dip, rel=1e-6, abs=1e-12), label
+        assert fit.aperiodic_sd_kg == pytest.approx(aperiodic, rel=1e-5, abs=1e-6), label
+    assert n_fit >= 15  # most cases have a period: the comparison is not vacuous
+
+
+def test_difference_function_is_the_mean_squared_lag_difference():
+    rng = np.random.default_rng(4)
+    for n in (12, 101, 640):
+        x = 500.0 + 40.0 * np.sin(np.arange(n) / 7.3) + rng.normal(0, 0.3, n)
+        lags = np.arange(1, n - 1)
+        direct = np.array([np.mean((x[lag:] - x[:-lag]) ** 2) for lag in lags])
+        # Absolute accuracy is what the dip needs: ~1e-12 of the oscillation's energy.
+        assert _difference_function(x, lags) == pytest.approx(direct, rel=1e-9, abs=1e-9 * np.var(x))
