@@ -703,8 +703,8 @@ class Segmenter:
     def _empty(self, j: int, f: np.ndarray, thr: float) -> int:
         """Consume empty samples (tracking the zero) until a load comes on; open its episode."""
         trial = self._zero_sum.copy()
-        sums, counts = trial.update(f)
-        zeros = sums / counts
+        seen = trial.count
+        zeros = trial.update(f) / trial.counts(seen, f.size)
         before = np.concatenate(([self._zero], zeros[:-1]))  # the zero each sample is judged by
         on = f - before >= thr
         if not on.any():

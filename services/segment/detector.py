@@ -48,8 +48,8 @@ class SlidingDftMagnitude:
     k : int, default 1
         DFT bin, ``1 <= k < L`` (the thesis uses the first non-zero bin).
     resync_every : int or None, default None
-        Length of the exact summation blocks (see :class:`BlockWindowSum`); ``None`` means
-        ``L``, and values below ``L`` are raised to ``L``.
+        Length of the exact summation blocks (see :class:`BlockWindowSum`); ``None`` is its
+        default, and values below ``L`` are raised to ``L``.
 
     Raises
     ------
@@ -63,14 +63,15 @@ class SlidingDftMagnitude:
             raise ValueError(f"window must be an integer >= 2, got {window!r}")
         if not isinstance(k, (int, np.integer)) or not 1 <= k < window:
             raise ValueError(f"k must be an integer with 1 <= k < window={window}, got {k!r}")
-        if resync_every is None:
-            resync_every = int(window)
-        if not isinstance(resync_every, (int, np.integer)) or resync_every < 1:
+        if resync_every is not None and (not isinstance(resync_every, (int, np.integer))
+                                         or resync_every < 1):
             raise ValueError(f"resync_every must be an integer >= 1, got {resync_every!r}")
-        self.window, self.k, self.resync_every = int(window), int(k), int(resync_every)
+        self.window, self.k = int(window), int(k)
         # twiddles W^{k m}, m = 0..L-1 (definition of X(k), §5.1)
         self._twiddle = np.exp(-2j * np.pi * self.k * np.arange(self.window) / self.window)
-        self._sum = BlockWindowSum(self.window, self.resync_every, np.complex128)
+        self._sum = BlockWindowSum(self.window, resync_every, np.complex128)
+        self.resync_every = self._sum.block
+        self._tiled = self._twiddle  # the twiddles repeated, long enough for a chunk
 
     @property
     def delay(self) -> int:
@@ -102,9 +103,14 @@ class SlidingDftMagnitude:
 
         """
         x = np.asarray(x_chunk, dtype=np.float64).ravel()
-        phase = (self._sum.count + np.arange(x.size)) % self.window
-        sums, counts = self._sum.update(x * self._twiddle[phase])
-        return np.where(counts >= self.window, np.abs(sums) / self.window, np.nan)
+        seen, L = self._sum.count, self.window
+        p0 = seen % L
+        if self._tiled.size < p0 + x.size:
+            self._tiled = np.tile(self._twiddle, (p0 + x.size) // L + 2)
+        out = np.abs(self._sum.update(x * self._tiled[p0 : p0 + x.size])) / L
+        if seen < L - 1:
+            out[: L - 1 - seen] = np.nan
+        return out
 
     def push(self, v: float) -> float:
         """Feed one finite sample; give ``|X(k)|/L`` for the window ending here (NaN: warm-up)."""
@@ -230,7 +236,7 @@ class MeanShiftDetector:
             raise ValueError(f"window must be an odd integer >= 3, got {window!r}")
         self.window = int(window)
         self._h = (self.window - 1) // 2
-        self._sum = BlockWindowSum(self._h, self.window)
+        self._sum = BlockWindowSum(self._h)
         self.reset()
 
     @property
@@ -252,7 +258,7 @@ class MeanShiftDetector:
         """Feed samples, get the detector values (NaN in warm-up), shape as input."""
         h = self._h
         seen = self._sum.count
-        new, _ = self._sum.update(np.asarray(x_chunk, dtype=np.float64).ravel())
+        new = self._sum.update(np.asarray(x_chunk, dtype=np.float64).ravel())
         ext = np.concatenate((self._recent, new))
         # the oldest half of the window ending at n is the sum of h ending at n - h - 1
         n0 = self._recent.size

@@ -67,8 +67,9 @@ class BlockWindowSum:
     window : int
         Window length ``L`` in samples, >= 1.
     block : int or None, default None
-        Length of the summation blocks, counted from the last reset; ``None`` means ``L``,
-        and a value below ``L`` is raised to ``L``.
+        Length of the summation blocks, counted from the last reset; ``None`` means
+        ``max(8 L, 512)`` (long rows make the cumulative sums cheap), and a value below ``L`` is
+        raised to ``L``.
     dtype : numpy dtype, default float64
         ``float64`` or ``complex128`` (the sliding DFT sums phase-rotated samples).
 
@@ -80,7 +81,7 @@ class BlockWindowSum:
     block ``k - 1`` (``B >= L``)::
 
         S(s) = H(s) - H(s - L)                       if s - L is in block k
-        S(s) = H(s) + (T(k - 1) - H(s - L))          otherwise (T = the block's total)
+        S(s) = (H(s) - H(s - L)) + T(k - 1)          otherwise (T = the block's total)
 
     and ``S(s) = H(s)`` while fewer than ``L`` samples have been seen.  Rounding error is that
     of a sum over at most two blocks, whatever the length of the stream.
@@ -90,7 +91,7 @@ class BlockWindowSum:
         if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 1:
             raise ValueError(f"window must be an integer >= 1, got {window!r}")
         self.window = int(window)
-        self.block = max(int(block) if block is not None else self.window, self.window)
+        self.block = max(int(block) if block is not None else max(8 * self.window, 512), self.window)
         self.dtype = np.dtype(dtype)
         self.reset()
 
@@ -122,8 +123,8 @@ class BlockWindowSum:
             out[e:] = np.cumsum(x[e:])
         return out
 
-    def update(self, x_chunk: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Add values; get, for each, the sum of the window ending at it and the window's length.
+    def update(self, x_chunk: np.ndarray) -> np.ndarray:
+        """Add values; get, for each, the sum of the window ending at it.
 
         Parameters
         ----------
@@ -132,29 +133,43 @@ class BlockWindowSum:
 
         Returns
         -------
-        sums : numpy.ndarray, shape (n,)
-            Sum of the last ``min(L, seen)`` values up to and including each one.
-        counts : numpy.ndarray, shape (n,), int64
-            Number of values in each window, ``min(L, seen)``.
+        numpy.ndarray, shape (n,)
+            Sum of the last ``min(L, seen)`` values up to and including each one (see
+            :meth:`counts` for the window lengths).
         """
         x = np.asarray(x_chunk, dtype=self.dtype).ravel()
         n, L, B = x.size, self.window, self.block
         if n == 0:
-            return np.zeros(0, self.dtype), np.zeros(0, np.int64)
+            return np.zeros(0, self.dtype)
+        c0, nh = self.count, self._hist.size
         h = self._prefix(x)
         ext = np.concatenate((self._hist, h))
-        nh = self._hist.size
-        s = self.count + np.arange(n)
-        p = s % B
-        e = nh + np.arange(n)
-        u = np.maximum(e - L, 0)
-        prev_total = ext[np.maximum(e - p - 1, 0)]
-        term = np.where(p >= L, ext[u], ext[u] - prev_total)
-        sums = np.where(s >= L, h - term, h)
+        # H(s - L), 0 while fewer than L values have been seen
+        if nh == L:
+            back = ext[:n]
+        else:
+            u = nh + np.arange(n) - L
+            back = np.where(u >= 0, ext[np.maximum(u, 0)], 0)
+        sums = h - back
+        # the first L values of each block (but the first block) add their previous block's total
+        first = (-c0) % B  # chunk position of the first block start in this chunk
+        if 0 < c0 % B < L and c0 >= B:
+            k = min(n, L - c0 % B)
+            sums[:k] += ext[nh - c0 % B - 1]
+        starts = np.arange(first, n, B)
+        starts = starts[c0 + starts >= B]
+        if starts.size:
+            cols = starts[:, None] + np.arange(L)
+            ok = cols < n
+            sums[cols[ok]] += np.broadcast_to(ext[nh + starts - 1][:, None], cols.shape)[ok]
         self.count += n
         self._h = h[-1]
         self._hist = ext[-L:].copy()
-        return sums, np.minimum(s + 1, L)
+        return sums
+
+    def counts(self, seen: int, n: int) -> np.ndarray | int:
+        """Window lengths of ``n`` sums given after ``seen`` values: ``L`` once the window is full."""
+        return self.window if seen >= self.window else np.minimum(seen + np.arange(n) + 1, self.window)
 
 
 class ZeroFrequencyFilter:
@@ -209,8 +224,9 @@ class ZeroFrequencyFilter:
             ``y[i]`` = mean of the (up to ``L``) samples ending at ``x_chunk[i]``.
 
         """
-        sums, counts = self._sum.update(x_chunk)
-        return sums / counts
+        seen = self._sum.count
+        sums = self._sum.update(x_chunk)
+        return sums / self._sum.counts(seen, sums.size)
 
     def push(self, v: float) -> float:
         """Feed one finite sample (kg); return the filtered value for the window ending at it."""
