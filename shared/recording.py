@@ -14,6 +14,7 @@ A crash must lose at most about one second: the recorder closes the open chunk e
 from __future__ import annotations
 
 import logging
+import operator
 import struct
 import time
 from collections.abc import Callable, Iterator
@@ -462,6 +463,9 @@ def recover(src: str | Path, dst: str | Path) -> tuple[int, ReadReport]:
     return count, report
 
 
+_RAW_SCHEMAS = (m.SampleBatch.SCHEMA, m.TagRead.SCHEMA)
+
+
 class SampleArrays(NamedTuple):
     """A sample batch of a recording as arrays (``raw_inputs(..., arrays=True)``).
 
@@ -489,16 +493,21 @@ def raw_inputs(path: str | Path, report: ReadReport | None = None, arrays: bool 
     items: list[tuple[int, int, m.SampleBatch | SampleArrays | m.TagRead]] = []
     scale = None
     others = 0
+    kinds: dict[tuple[str, str], type[m.Message] | None] = {}  # None: not input, passed over
     for n, rec in enumerate(read_records(path, report=report)):
-        if rec.schema not in m.BY_SCHEMA or rec.message_encoding != m.MESSAGE_ENCODING:
-            report.skipped += 1
-            log.warning("skipping a message on %s: schema %r, encoding %r is not walkweigh's",
-                        rec.topic, rec.schema, rec.message_encoding)
-            continue
-        if rec.schema not in (m.SampleBatch.SCHEMA, m.TagRead.SCHEMA):
+        key = (rec.schema, rec.message_encoding)
+        if key not in kinds:
+            if rec.schema not in m.BY_SCHEMA or rec.message_encoding != m.MESSAGE_ENCODING:
+                report.skipped += 1
+                log.warning("skipping a message on %s: schema %r, encoding %r is not walkweigh's",
+                            rec.topic, rec.schema, rec.message_encoding)
+                continue
+            kinds[key] = m.BY_SCHEMA[rec.schema] if rec.schema in _RAW_SCHEMAS else None
+        kind = kinds[key]
+        if kind is None:
             continue
         try:
-            msg = rec.decode()
+            msg = m.decode(kind, rec.data)
         except Exception as exc:  # noqa: BLE001 - a bad message is skipped, counted, logged
             report.skipped += 1
             log.warning("skipping a bad %s message on %s: %s", rec.schema, rec.topic, exc)
@@ -509,17 +518,16 @@ def raw_inputs(path: str | Path, report: ReadReport | None = None, arrays: bool 
         elif msg.scale != scale:
             others += 1
             continue
-        if isinstance(msg, m.SampleBatch):
-            if msg.sample_t_ns:
-                item: m.SampleBatch | SampleArrays = msg
-                if arrays:
-                    item = SampleArrays(msg.scale, msg.rate_hz, np.array(msg.sample_t_ns, np.int64),
-                                        np.array(msg.force_kg, np.float64))
-                items.append((msg.sample_t_ns[-1], n, item))
-        else:
+        if kind is m.TagRead:
             items.append((msg.t_ns, n, msg))
+        elif msg.sample_t_ns:
+            item: m.SampleBatch | SampleArrays = msg
+            if arrays:
+                item = SampleArrays(msg.scale, msg.rate_hz, np.array(msg.sample_t_ns, np.int64),
+                                    np.array(msg.force_kg, np.float64))
+            items.append((msg.sample_t_ns[-1], n, item))
     if others:
         log.warning("%d messages of other scales than %s were not processed", others, scale)
-    items.sort(key=lambda x: (x[0], x[1]))
+    items.sort(key=operator.itemgetter(0, 1))  # time, then file order
     for _, _, item in items:
         yield item
