@@ -11,7 +11,11 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import os
 import pstats
+import resource
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -81,6 +85,14 @@ def main() -> None:
         dt = time.perf_counter() - t
         print(f"process: {dt:.2f} s for {args.hours:g} h -> {args.hours * 3600 / dt:,.0f}x real time; "
               f"{len(results)} crossings, {sum(r.weight_kg is not None for r in results)} weighed")
+        # the command itself, as a farm runs it: interpreter start and imports included
+        t = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "services.cli", "process", str(rec), "--out", os.devnull],
+                       check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        dt = time.perf_counter() - t
+        rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+        print(f"walkweigh process (command): {dt:.2f} s -> {args.hours * 3600 / dt:,.0f}x real time, "
+              f"peak memory {rss:.0f} MB")
         if args.profile:
             prof = cProfile.Profile()
             prof.runcall(process_file, rec, Settings(), {}, None)

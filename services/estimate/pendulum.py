@@ -52,7 +52,6 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from services.estimate._base import (
     STATUS_LOW_CONFIDENCE,
@@ -223,6 +222,8 @@ def simulate(p: PendulumParams, n_steps: int = 6, rate_hz: float = 100.0) -> Pen
         ``phi = A``), at rest.
 
     """
+    from scipy.integrate import solve_ivp  # here: a slow import every command would pay
+
     if n_steps < 1:
         raise ValueError(f"n_steps must be >= 1, got {n_steps}")
     a = np.deg2rad(p.amplitude_deg)
