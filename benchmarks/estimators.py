@@ -3,7 +3,8 @@
 Models that need training (fuzzy database, MLP) are trained on the development seeds and
 evaluated on held-out seeds, like every other method. Prints a table of APE (mean |error| %) and
 MPE (max |error| %) overall, for fast and slow cows, and for walking vs stopping cows, plus the
-cost per estimate of each method and of the pendulum model's response grid.
+cost per estimate of each method (and of the default one over every test crossing, in CPU
+time) and of the pendulum model's response grid.
 
     python benchmarks/estimators.py                       # train 0-99, test 1000-1099, 100 Hz
     python benchmarks/estimators.py --rate 50 --write-models
@@ -102,6 +103,16 @@ def main():
         for x, r in sample:
             fn(x, r)
         print(f"  {name:<18}{1000 * (time.perf_counter() - t0) / len(sample):8.2f} ms")
+    # The default method over every test crossing, in CPU time (best of 3 passes), so other load on
+    # the machine inflates it less than the wall-clock figures above.
+    best = float("inf")
+    for _ in range(3):
+        t0 = time.process_time()
+        for x, r in te_x:
+            core.estimate(x, r)
+        best = min(best, time.process_time() - t0)
+    print(f"  default ({core.DEFAULT_METHOD}): {1000 * best / len(te_x):.2f} ms CPU per crossing over all "
+          f"{len(te_x)} test crossings (best of 3)")
     try:
         from services.estimate import pendulum
     except ImportError:
