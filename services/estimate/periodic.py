@@ -9,7 +9,8 @@ a non-integer number of cycles; the whole-cycle mean has no such bias.
 
 The period is found with the squared difference function of YIN (de Cheveigne and Kawahara,
 2002), ``d(tau) = mean_t (x[t + tau] - x[t])**2``, which vanishes at the period for any periodic
-waveform, refined to a fraction of a sample by a parabola through the minimum. The weight is the
+waveform (all lags at once from running energies and one FFT autocorrelation), refined to a
+fraction of a sample by a parabola through the minimum. The weight is the
 average of all sliding means with window ``k P`` (``k`` the largest whole number of periods that
 leaves room to slide), computed exactly at fractional window lengths from the cumulative integral
 of the piecewise-constant samples.
