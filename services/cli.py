@@ -188,14 +188,7 @@ _COMMAND_MODULES = (
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The full ``walkweigh`` parser."""
-    parser = argparse.ArgumentParser(
-        prog="walkweigh", description="Walk-over weighing of dairy cows.")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    _add_up(sub)
-    _add_service_parsers(sub)
-
+def _add_import_csv(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("import-csv", help="convert samples + RFID CSV files into an MCAP recording")
     add_common_args(p)
     p.add_argument("--samples", required=True, help="CSV with header t,force_kg (t: s since epoch)")
@@ -203,6 +196,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="MCAP file to write")
     p.set_defaults(func=_cmd_import_csv)
 
+
+def _add_process(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("process", help="weigh every crossing of a recording, offline")
     add_common_args(p)
     p.add_argument("recording", help="MCAP recording")
@@ -211,6 +206,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", help="estimator (default: chosen by measurement)")
     p.set_defaults(func=_cmd_process)
 
+
+def _add_replay(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("replay", help="publish a recording back onto the bus")
     add_common_args(p)
     p.add_argument("recording", help="MCAP recording")
@@ -218,27 +215,52 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max", action="store_true", help="as fast as possible")
     p.set_defaults(func=_cmd_replay)
 
+
+def _add_recover(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("recover", help="rewrite an MCAP file whose writer was killed")
     p.add_argument("recording")
     p.add_argument("--out", help="output file (default: <name>.recovered.mcap)")
     p.set_defaults(func=_cmd_recover)
 
-    p = sub.add_parser("sim", help="write a simulated session as CSV files (+ truth, herd)")
+
+def _add_sim(sub: argparse._SubParsersAction) -> None:
     from services.simtools import add_sim_args
 
+    p = sub.add_parser("sim", help="write a simulated session as CSV files (+ truth, herd)")
     add_sim_args(p)
     p.set_defaults(func=_cmd_sim)
 
-    for module in _COMMAND_MODULES:
-        if importlib.util.find_spec(module) is not None:
-            importlib.import_module(module).add_parsers(sub)
 
+def _add_herd(sub: argparse._SubParsersAction) -> None:
     herd = sub.add_parser("herd", help="the herd file")
     hs = herd.add_subparsers(dest="herd_command", required=True, metavar="ACTION")
     p = hs.add_parser("import", help="import HERD.csv (tag,reference_weight_kg) into the database")
     add_common_args(p)
     p.add_argument("file")
     p.set_defaults(func=_cmd_herd_import)
+
+
+#: The commands this module defines, in ``--help`` order (the command modules' come between
+#: ``sim`` and ``herd``).
+_OWN_COMMANDS: dict[str, Callable[[argparse._SubParsersAction], None]] = {
+    "import-csv": _add_import_csv, "process": _add_process, "replay": _add_replay,
+    "recover": _add_recover, "sim": _add_sim, "herd": _add_herd,
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full ``walkweigh`` parser."""
+    parser = argparse.ArgumentParser(
+        prog="walkweigh", description="Walk-over weighing of dairy cows.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_up(sub)
+    _add_service_parsers(sub)
+    for name, add in _OWN_COMMANDS.items():
+        if name == "herd":
+            for module in _COMMAND_MODULES:
+                if importlib.util.find_spec(module) is not None:
+                    importlib.import_module(module).add_parsers(sub)
+        add(sub)
     return parser
 
 
@@ -250,6 +272,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         # service (the simulator's scipy, rerun) into each process, ~140 MB and 1.5 s apiece.
         parser = argparse.ArgumentParser(prog="walkweigh")
         _add_service_parsers(parser.add_subparsers(dest="command", required=True), only=argv[0])
+    elif argv and argv[0] in _OWN_COMMANDS and not {"-h", "--help"} & set(argv[1:]):
+        # the same for the offline tools: `process` should not pay for rerun and the simulator
+        parser = argparse.ArgumentParser(prog="walkweigh")
+        _OWN_COMMANDS[argv[0]](parser.add_subparsers(dest="command", required=True))
     else:
         parser = build_parser()
     args = parser.parse_args(argv)

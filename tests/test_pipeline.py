@@ -124,3 +124,18 @@ def test_process_of_missing_or_garbage_file(tmp_path, capsys):
     bad.write_bytes(b"garbage" * 10)
     assert main(["process", str(bad)]) == 2
     assert "not an MCAP file" in capsys.readouterr().err
+
+
+def test_process_command_imports_neither_the_viewer_nor_scipy_signal(tmp_path):
+    """Start-up is part of a day's process time: rerun and scipy.signal cost a second of it."""
+    sim = _sim(tmp_path, seed=8, cows=2)
+    rec = tmp_path / "rec.mcap"
+    main(["import-csv", "--samples", str(sim / "samples.csv"), "--rfid", str(sim / "rfid.csv"),
+          "--out", str(rec)])
+    code = ("import sys; from services.cli import main; "
+            f"rc = main(['process', {str(rec)!r}, '--out', {str(tmp_path / 'w.jsonl')!r}]); "
+            "print(rc, sorted(m for m in ('rerun', 'scipy.signal', 'scipy.integrate') "
+            "if m in sys.modules))")
+    cp = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert cp.stdout.split("\n")[0] == "0 []", cp.stdout + cp.stderr
+    assert (tmp_path / "w.jsonl").read_text()

@@ -33,7 +33,6 @@ between transients is one whole cow is judged elsewhere (``crossings.WholeCowCos
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import find_peaks
 
 from services.segment.filters import BlockWindowSum
 
@@ -161,11 +160,73 @@ def find_transients(
         return np.zeros(0, dtype=np.int64)
     # NaN becomes a deep valley: it separates peaks and is never one itself
     d = np.where(np.isfinite(d), d, -1.0)
-    peaks, props = find_peaks(d, prominence=min_prominence, distance=min_distance)
+    peaks = local_maxima(d)
+    if min_distance > 1 and peaks.size > 1:
+        peaks = _apart(peaks, d[peaks], min_distance)
+    prom = prominences(d, peaks)
+    peaks, prom = peaks[prom >= min_prominence], prom[prom >= min_prominence]
     if max_count is not None and peaks.size > max_count:
-        keep = np.argsort(-props["prominences"], kind="stable")[:max_count]
+        keep = np.argsort(-prom, kind="stable")[:max_count]
         peaks = np.sort(peaks[keep])
     return peaks.astype(np.int64)
+
+
+# The three steps below are those of ``scipy.signal.find_peaks(x, distance=, prominence=)``, in its
+# order and with its tie rules (a test holds them equal on random and flat-topped signals):
+# importing scipy.signal costs every command a second of start-up, a quarter of a day's process.
+
+def local_maxima(x: np.ndarray) -> np.ndarray:
+    """Indices of the local maxima of ``x``; a flat top gives its middle sample (rounded down).
+
+    A maximum is a run of equal samples with a lower sample on both sides; runs touching
+    either end of ``x`` are not maxima.
+    """
+    n = x.size
+    if n < 3:
+        return np.zeros(0, np.int64)
+    change = np.flatnonzero(x[1:] != x[:-1]) + 1
+    start = np.concatenate(([0], change))
+    end = np.concatenate((change - 1, [n - 1]))
+    inner = (start >= 1) & (end <= n - 2)
+    start, end = start[inner], end[inner]
+    top = x[start]
+    peak = (x[start - 1] < top) & (x[end + 1] < top)
+    return ((start[peak] + end[peak]) // 2).astype(np.int64)
+
+
+def _apart(peaks: np.ndarray, height: np.ndarray, distance: int) -> np.ndarray:
+    """Keep the higher of any two peaks closer than ``distance`` samples, highest first."""
+    keep = np.ones(peaks.size, bool)
+    pos = peaks.tolist()
+    for j in np.argsort(height)[::-1].tolist():
+        if not keep[j]:
+            continue
+        k = j - 1
+        while k >= 0 and pos[j] - pos[k] < distance:
+            keep[k] = False
+            k -= 1
+        k = j + 1
+        while k < len(pos) and pos[k] - pos[j] < distance:
+            keep[k] = False
+            k += 1
+    return peaks[keep]
+
+
+def prominences(x: np.ndarray, peaks: np.ndarray) -> np.ndarray:
+    """Topographic prominence of each peak: its height above the higher of its two bases.
+
+    A base is the lowest sample between the peak and the nearest strictly higher sample on
+    that side (or the end of ``x``).
+    """
+    out = np.empty(peaks.size)
+    for m, p in enumerate(peaks.tolist()):
+        h = x[p]
+        higher = np.flatnonzero(x[:p] > h)
+        lo = higher[-1] + 1 if higher.size else 0
+        higher = np.flatnonzero(x[p + 1 :] > h)
+        hi = p + 1 + higher[0] if higher.size else x.size
+        out[m] = h - max(x[lo : p + 1].min(), x[p:hi].min())
+    return out
 
 
 def mean_shift_curve(x: np.ndarray, half: int) -> np.ndarray:

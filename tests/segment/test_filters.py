@@ -195,3 +195,25 @@ def test_mean_shift_curve_equals_direct_definition(half):
     assert int(np.nanargmax(ms)) == 100 and ms[100] == pytest.approx(30.0)
     with pytest.raises(ValueError):
         mean_shift_curve(x, 0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(0, 400), levels=st.integers(2, 40),
+       distance=st.integers(1, 30), prom=st.floats(0.01, 5.0))
+def test_find_transients_is_scipy_find_peaks(seed, n, levels, distance, prom):
+    """Our peak search (no scipy.signal import at start-up) picks exactly scipy's peaks."""
+    from scipy.signal import find_peaks
+
+    rng = np.random.default_rng(seed)
+    # few levels: many flat tops and ties, the cases where peak rules differ
+    if seed % 3:
+        x = rng.integers(0, levels, n).astype(float) * rng.choice([0.1, 1.0, 3.0])
+    else:  # a wandering detector-like curve
+        x = np.abs(np.cumsum(rng.normal(0, 1, n)))
+    x[rng.random(n) < 0.05] = np.nan
+    want, props = find_peaks(np.where(np.isfinite(x), x, -1.0), prominence=prom, distance=distance)
+    assert np.array_equal(find_transients(x, prom, distance), want)
+    for k in (1, 3):
+        got = find_transients(x, prom, distance, max_count=k)
+        keep = np.sort(want[np.argsort(-props["prominences"], kind="stable")[:k]])
+        assert np.array_equal(got, keep)
