@@ -10,9 +10,12 @@ from __future__ import annotations
 
 import json
 import logging
+import secrets
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import zenoh
 import zenoh.ext
@@ -72,6 +75,51 @@ DEFAULT_CACHE = 5000
 #: How often an advanced publisher announces its last sequence number, seconds: lets a
 #: subscriber detect (and fetch from the cache) a last sample it missed.
 HEARTBEAT_S = 0.5
+#: The chunk of a cached publisher's replay queryable and liveliness token,
+#: ``<key>/@replay/<instance>`` (:class:`Publisher`, :func:`replay`). A chunk starting with
+#: ``@`` is matched by no wildcard, so a subscription to ``<prefix>/**`` never meets it.
+REPLAY = "@replay"
+#: Attachment of the last reply of a replay answer (its payload: a :class:`ReplayEnd`).
+_REPLAY_END = b"walkweigh-replay-end"
+
+
+def replay_key(key: str, instance: str = "*") -> str:
+    """The replay key of a publisher key (or key expression) and instance (default: every one)."""
+    return f"{key}/{REPLAY}/{instance}"
+
+
+def replay_topic(key: str) -> str:
+    """The publisher key a replay key belongs to (``replay_key`` undone)."""
+    head, sep, _ = key.rpartition(f"/{REPLAY}/")
+    if not sep:
+        raise ValueError(f"{key!r} is not a replay key (<key>/{REPLAY}/<instance>)")
+    return head
+
+
+@dataclass(frozen=True)
+class ReplayEnd:
+    """The last reply of one publisher to a :func:`replay`: what it holds and what it sent.
+
+    Attributes
+    ----------
+    source : str
+        The answering publisher's replay key (``<key>/@replay/<instance>``).
+    held : int
+        Messages it holds (its last ``cache``).
+    sent : int
+        How many of them the answer carried (those at or after ``since_ns``).
+    first_t_ns : int
+        ``t_ns`` of the oldest message it holds; -1 when it holds none. What was published
+        before it is gone from this publisher.
+    first_seq : int
+        ``seq`` of that message (-1 when none); 0: it holds everything it ever published.
+    """
+
+    source: str
+    held: int
+    sent: int
+    first_t_ns: int
+    first_seq: int
 
 
 class Publisher:
@@ -81,6 +129,13 @@ class Publisher:
     its last ``cache`` messages and makes itself detectable, so a subscriber declared with
     ``recover=True`` (the store) receives what was published while it was down, once it is
     back. Ordinary subscribers see an ordinary publication.
+
+    It also answers :func:`replay` itself, on ``<key>/@replay/<instance>`` (a queryable and a
+    liveliness token of that name, :func:`watch_replay_sources`): the same last ``cache``
+    messages, those from a given ``t_ns`` on, then a :class:`ReplayEnd` that says the answer
+    is complete and what it holds. Unlike the advanced subscriber's history, whose answer is
+    neither acknowledged nor repeated, an asker learns whether it was answered and can ask
+    again (the store after a restart, ``services/store/service.py``).
 
     Parameters
     ----------
@@ -109,6 +164,12 @@ class Publisher:
                 publisher_detection=True)
         self._seq = 0
         self._lock = threading.Lock()
+        self._recent: deque[tuple[int, int, bytes]] = deque(maxlen=max(cache, 1))
+        self._replay_key = replay_key(key, secrets.token_hex(8))
+        self._replay = self._token = None
+        if cache:
+            self._replay = session.declare_queryable(self._replay_key, self._serve_replay)
+            self._token = session.liveliness().declare_token(self._replay_key)
 
     def next_seq(self) -> int:
         """Reserve and return the next sequence number."""
@@ -119,7 +180,28 @@ class Publisher:
 
     def put(self, msg: m.Message) -> None:
         """Publish one message (its ``seq`` must come from :meth:`next_seq`)."""
-        (self._adv or self._plain).put(m.encode(msg))
+        data = m.encode(msg)
+        if self._replay is not None:
+            # Held before it is sent: a replay asked after a subscriber saw it includes it.
+            with self._lock:
+                self._recent.append((msg.t_ns, msg.seq, data))
+        (self._adv or self._plain).put(data)
+
+    def _serve_replay(self, query: zenoh.Query) -> None:
+        try:
+            since = None
+            if query.payload is not None:
+                since = json.loads(query.payload.to_bytes() or b"{}").get("since_ns")
+            with self._lock:
+                held = list(self._recent)
+            chosen = held if since is None else [r for r in held if r[0] >= int(since)]
+            for _, _, data in chosen:
+                query.reply(self._replay_key, data)
+            first_t, first_seq = (held[0][0], held[0][1]) if held else (-1, -1)
+            end = {"held": len(held), "sent": len(chosen), "first_t_ns": first_t, "first_seq": first_seq}
+            query.reply(self._replay_key, json.dumps(end).encode(), attachment=_REPLAY_END)
+        except Exception:  # noqa: BLE001 - a bad query must not break the publisher
+            log.exception("replay on %s failed", self._replay_key)
 
     def wait_matching(self, timeout_s: float) -> bool:
         """Wait until a subscriber matches this key; False when none did in time."""
@@ -132,6 +214,9 @@ class Publisher:
 
     def undeclare(self) -> None:
         """Withdraw the publisher."""
+        if self._token is not None:
+            self._token.undeclare()
+            self._replay.undeclare()
         if self._adv is not None:
             self._adv.undeclare()
         self._plain.undeclare()
@@ -202,3 +287,68 @@ def query(session: zenoh.Session, key: str, kind: type[m.Message], timeout_s: fl
     except zenoh.ZError as exc:
         log.warning("query %s failed: %s", key, exc)
     return None
+
+
+def replay(session: zenoh.Session, key: str, since_ns: int | None,
+           on_message: Callable[[str, bytes], None], timeout_s: float = 10.0) -> list[ReplayEnd]:
+    """Ask cached publishers (:class:`Publisher`) for the messages they hold; return who answered.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+        Open session.
+    key : str
+        A replay key (:func:`replay_key`): one publisher instance, or ``<key>/@replay/*`` for
+        every publisher of ``key`` (wildcards in ``key`` too).
+    since_ns : int or None
+        Only messages whose ``t_ns`` is at or after this; None: all they hold.
+    on_message : callable
+        ``on_message(key, payload)`` for each message, in each publisher's order; ``key`` is
+        the publisher's own key.
+    timeout_s : float
+        How long to wait for the answers, seconds.
+
+    Returns
+    -------
+    list[ReplayEnd]
+        One per publisher whose answer came complete; empty when none answered in time (no
+        publisher reachable yet, or none holds the key): ask again.
+    """
+    payload = json.dumps({"since_ns": since_ns}).encode()
+    ends: list[ReplayEnd] = []
+    try:
+        replies = session.get(key, target=zenoh.QueryTarget.ALL,
+                              consolidation=zenoh.ConsolidationMode.NONE, payload=payload,
+                              timeout=timeout_s)
+        for reply in replies:
+            if reply.ok is None:
+                log.debug("error reply to a replay on %s: %s", key, reply.err.payload.to_bytes())
+                continue
+            sample = reply.ok
+            source = str(sample.key_expr)
+            if sample.attachment is not None and sample.attachment.to_bytes() == _REPLAY_END:
+                end = json.loads(sample.payload.to_bytes())
+                ends.append(ReplayEnd(source=source, held=int(end["held"]), sent=int(end["sent"]),
+                                      first_t_ns=int(end["first_t_ns"]), first_seq=int(end["first_seq"])))
+            else:
+                on_message(replay_topic(source), sample.payload.to_bytes())
+    except (zenoh.ZError, ValueError, KeyError) as exc:
+        log.warning("replay on %s failed: %s", key, exc)
+    return ends
+
+
+def watch_replay_sources(session: zenoh.Session, prefix: str,
+                         on_change: Callable[[str, bool], None]) -> object:
+    """Call ``on_change(replay_key, alive)`` as cached publishers under ``prefix`` come and go.
+
+    ``prefix`` is a key expression such as ``walkweigh/<farm>/<scale>/**``; the ones present
+    already are reported too. Undeclare the returned subscriber to stop.
+    """
+
+    def _on_token(sample: zenoh.Sample) -> None:
+        try:
+            on_change(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+        except Exception:
+            log.exception("replay source handler for %s failed", sample.key_expr)
+
+    return session.liveliness().declare_subscriber(replay_key(prefix), _on_token, history=True)

@@ -1,11 +1,24 @@
 """The store service shell: record every key to MCAP, every weight to the database, answer queries.
 
-Nothing published while the store is down is lost: it subscribes with ``recover``
-(:func:`shared.bus.declare_subscriber`), so on start it receives what every publisher still
-holds in its cache (:class:`shared.bus.Publisher`), then fetches any sample it sees it missed.
+Nothing published while the store is down is lost while the publishers still hold it. Two
+paths bring it back, and what comes twice is skipped:
+
+- it subscribes with ``recover`` (:func:`shared.bus.declare_subscriber`): the advanced
+  subscriber asks every publisher's cache for its history and fetches samples it sees it
+  missed. That history query is neither acknowledged nor repeated; made right after the
+  session opens it can reach no cache, and the restart's loss would go unnoticed;
+- so the store also asks each cached publisher itself (:func:`shared.bus.replay`): for what it
+  holds from the newest ``t_ns`` the recordings have of its key, once it is seen (its
+  liveliness token, or its first message), again until an answer comes complete. And it
+  checks the raw samples for completeness: every :class:`~shared.messages.SampleBatch` carries
+  acquire's running ``first_index``; a batch that starts past the end of what came before
+  opens a hole (:class:`SampleLedger`), and the store asks the samples' publishers again until
+  one answers. A hole still open then is gone for good (the cache no longer holds it, or
+  acquire itself was down): logged and counted as ``samples_lost`` in the Health message.
+
 What it had already recorded before a crash comes again; it is recognised by
 ``(key, seq, t_ns)`` against the newest recordings (read at start, complete chunks only: what
-the killed writer had not flushed is recorded again, from the cache) and skipped. The
+the killed writer had not flushed is recorded again, from the caches) and skipped. The
 database stores a weighing once by its own key.
 
 Queries (``shared/keys.py``): a cow's reference weight, her history (daily weights, trend,
@@ -21,7 +34,8 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import msgspec
@@ -85,23 +99,242 @@ class _Seen:
         return len(self._set)
 
 
-def seed_seen(folder: Path, seen: _Seen, files: int = SEED_FILES) -> int:
-    """Remember every message of the newest ``files`` recordings in ``folder``; return how many."""
+class _Extent(msgspec.Struct):
+    t_ns: int = 0
+    first_index: int = 0
+    sample_t_ns: list[int] = []
+
+
+_EXTENT = msgspec.json.Decoder(_Extent)
+
+
+@dataclass
+class Recorded:
+    """What the newest recordings hold, read back at start.
+
+    Attributes
+    ----------
+    messages : int
+        Messages read (all remembered for de-duplication).
+    last_t_ns : dict[str, int]
+        Per key, the newest ``t_ns`` recorded: what its publishers are asked for from.
+    sample_end : dict[str, tuple[int, int]]
+        Per raw-samples key, the end (exclusive) of the sample indices recorded and the
+        ``t_ns`` of the batch that ends them.
+    """
+
+    messages: int = 0
+    last_t_ns: dict[str, int] = field(default_factory=dict)
+    sample_end: dict[str, tuple[int, int]] = field(default_factory=dict)
+
+
+def read_back(folder: Path, seen: _Seen, files: int = SEED_FILES) -> Recorded:
+    """Remember every message of the newest ``files`` recordings in ``folder``; say what they hold.
+
+    A recording whose writer was killed is read up to its last complete chunk
+    (:func:`shared.recording.read_records`): what it had not flushed is not there, and is asked
+    for again.
+    """
     paths = sorted(folder.glob("*.mcap"), key=lambda p: (p.stat().st_mtime, p.name))[-files:]
-    n = 0
+    out = Recorded()
     for path in paths:
         report = ReadReport()
         try:
             for rec in read_records(path, report=report):
                 head = _HEADER.decode(rec.data)
                 seen.add((rec.topic, head.seq, head.t_ns))
-                n += 1
+                out.messages += 1
+                out.last_t_ns[rec.topic] = max(head.t_ns, out.last_t_ns.get(rec.topic, head.t_ns))
+                if rec.schema == m.SampleBatch.SCHEMA:
+                    ext = _EXTENT.decode(rec.data)
+                    end = (ext.first_index + len(ext.sample_t_ns), ext.t_ns)
+                    out.sample_end[rec.topic] = max(end, out.sample_end.get(rec.topic, end))
         except (ValueError, OSError, msgspec.DecodeError) as exc:
             log.warning("could not read %s for de-duplication: %s", path, exc)
         if report.truncated:
             log.warning("%s was cut short (writer killed); messages it lost come again from the "
                         "publishers' caches", path.name)
-    return n
+    return out
+
+
+@dataclass
+class _Hole:
+    start: int
+    end: int
+    #: The replay request that can settle it (asked after it opened); 0: none asked yet.
+    ticket: int = 0
+
+
+class SampleLedger:
+    """The sample indices of one raw-samples key the store has received, and where it has holes.
+
+    Indices are acquire's running ``first_index`` (:class:`~shared.messages.SampleBatch`),
+    intervals half-open ``[start, end)``. A batch that starts past the end of what came before
+    opens a hole; batches that come later (replays, history) fill it. A hole is settled by the
+    answer to a replay asked after it opened (its ``ticket``): every publisher that answered
+    sent all it held from before the hole, so what is still missing is gone.
+
+    Parameters
+    ----------
+    end : int or None
+        End of the indices already recorded (from the recordings), None: nothing yet.
+    end_t_ns : int or None
+        ``t_ns`` of the batch that ends them.
+    """
+
+    def __init__(self, end: int | None = None, end_t_ns: int | None = None) -> None:
+        self.end = end
+        #: ``t_ns`` of the batch that reached ``end``: a replay from there covers a new hole.
+        self.end_t_ns = end_t_ns
+        self.holes: list[_Hole] = []
+
+    def add(self, first: int, n: int, t_ns: int | None = None) -> bool:
+        """Account for the batch ``[first, first + n)`` of time ``t_ns``; True if it opened a hole."""
+        stop = first + n
+        if self.holes and first < (self.end or 0):
+            kept: list[_Hole] = []
+            for h in self.holes:
+                if stop <= h.start or first >= h.end:
+                    kept.append(h)
+                    continue
+                if h.start < first:
+                    kept.append(_Hole(h.start, first, h.ticket))
+                if stop < h.end:
+                    kept.append(_Hole(stop, h.end, h.ticket))
+            self.holes = kept
+        if self.end is None:
+            self.end, self.end_t_ns = stop, t_ns
+            return False
+        opened = first > self.end
+        if opened:
+            self.holes.append(_Hole(self.end, first))
+        if stop > self.end:
+            self.end, self.end_t_ns = stop, t_ns
+        return opened
+
+    def stamp(self, ticket: int) -> None:
+        """The replay ``ticket`` was asked after the holes not yet stamped opened."""
+        for h in self.holes:
+            if h.ticket == 0:
+                h.ticket = ticket
+
+    def settle(self, ticket: int) -> list[tuple[int, int]]:
+        """A replay asked as ``ticket`` was answered: remove and return the holes it proves gone."""
+        gone = [(h.start, h.end) for h in self.holes if 0 < h.ticket <= ticket]
+        self.holes = [h for h in self.holes if not 0 < h.ticket <= ticket]
+        return gone
+
+    @property
+    def missing(self) -> int:
+        """Samples in the open holes."""
+        return sum(h.end - h.start for h in self.holes)
+
+
+#: How long one replay request waits for its answers, seconds.
+REPLAY_TIMEOUT_S = 5.0
+#: Retry delay of an unanswered replay request: doubles from the first to the last, seconds.
+REPLAY_RETRY_S = (0.25, 5.0)
+
+
+@dataclass(frozen=True)
+class _Answered:
+    """Inbox item: the replay asked as ``ticket`` on ``key`` has been answered (after its messages)."""
+
+    key: str
+    ticket: int
+    ends: tuple[bus.ReplayEnd, ...]
+    attempts: int
+
+
+@dataclass
+class _Ask:
+    since_ns: int | None
+    ticket: int
+    due: float
+    attempts: int = 0
+
+
+class _CatchUp:
+    """Asks cached publishers for replays (:func:`shared.bus.replay`), again until they answer.
+
+    One thread sends the requests; the messages and then an :class:`_Answered` go to
+    ``deliver`` in that order, so whoever handles them in order knows, at the answer, that
+    everything it carried has been handled.
+    """
+
+    def __init__(self, session, deliver: Callable[[object], None], stop: threading.Event) -> None:
+        self._session = session
+        self._deliver = deliver
+        self._stop = stop
+        self._cond = threading.Condition()
+        self._asks: dict[str, _Ask] = {}
+        self._alive: set[str] = set()
+        self._ticket = 0
+        self._thread = threading.Thread(target=self._run, name="store-replay", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def join(self, timeout_s: float) -> None:
+        with self._cond:
+            self._cond.notify_all()
+        if self._thread.is_alive():
+            self._thread.join(timeout_s)
+
+    def want(self, key: str, since_ns: int | None) -> int:
+        """Ask ``key`` (a replay key) for what it holds from ``since_ns`` on; return the ticket."""
+        with self._cond:
+            self._ticket += 1
+            old = self._asks.get(key)
+            if old is not None and (old.since_ns is None or (since_ns is not None and old.since_ns < since_ns)):
+                since_ns = old.since_ns
+            self._asks[key] = _Ask(since_ns, self._ticket, time.monotonic())
+            self._cond.notify_all()
+            return self._ticket
+
+    def covers(self, topic: str) -> bool:
+        """Whether a publisher of ``topic`` is known alive (asked until it answers)."""
+        with self._cond:
+            return any(bus.replay_topic(k) == topic for k in self._alive)
+
+    def source(self, key: str, alive: bool, since_ns: int | None) -> None:
+        """A publisher's replay source came (ask it) or went (stop asking it)."""
+        if alive:
+            with self._cond:
+                self._alive.add(key)
+            self.want(key, since_ns)
+            return
+        with self._cond:
+            self._alive.discard(key)
+            self._asks.pop(key, None)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            with self._cond:
+                now = time.monotonic()
+                due = [(a.due, k) for k, a in self._asks.items() if a.due <= now]
+                if not due:
+                    nxt = min((a.due for a in self._asks.values()), default=now + 1.0)
+                    self._cond.wait(min(max(nxt - now, 0.01), 1.0))
+                    continue
+                _, key = min(due)
+                ask = self._asks[key]
+            ends = bus.replay(self._session, key, ask.since_ns,
+                              lambda topic, data: self._deliver((topic, data)), REPLAY_TIMEOUT_S)
+            with self._cond:
+                current = self._asks.get(key)
+                if ends:
+                    if current is ask:
+                        del self._asks[key]
+                elif current is ask:
+                    ask.attempts += 1
+                    lo, hi = REPLAY_RETRY_S
+                    ask.due = time.monotonic() + min(hi, lo * 2 ** (ask.attempts - 1))
+                    if ask.attempts == 4:
+                        log.warning("no answer yet to a replay of %s; asking again every %g s at most",
+                                    key, hi)
+            if ends:
+                self._deliver(_Answered(key, ask.ticket, tuple(ends), ask.attempts + 1))
 
 
 class _Reports:
@@ -143,9 +376,10 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
     folder = recordings_dir(settings)
     folder.mkdir(parents=True, exist_ok=True)
     seen = _Seen()
-    n_seed = seed_seen(folder, seen)
-    if n_seed:
-        log.info("%d messages already recorded will not be recorded again", n_seed)
+    recorded = read_back(folder, seen)
+    if recorded.messages:
+        log.info("%d messages already recorded will not be recorded again", recorded.messages)
+    ledgers = {topic: SampleLedger(*end) for topic, end in recorded.sample_end.items()}
     recorders: dict[str, RotatingRecorder] = {}
 
     def recorder_for(scale: str) -> RotatingRecorder:
@@ -156,11 +390,30 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
                 folder, scale, rotate_s=st.rotate_s, rotate_bytes=int(st.rotate_mb * 2**20),
                 flush_s=st.flush_s)
         return rec
-    inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=100_000)
+    inbox: queue.Queue[tuple[str, bytes] | _Answered] = queue.Queue(maxsize=100_000)
+
+    def deliver(item: tuple[str, bytes] | _Answered) -> None:
+        # Replayed messages wait for room: dropping one would only open a hole to ask again.
+        while not stop.is_set():
+            try:
+                inbox.put(item, timeout=0.5)
+                return
+            except queue.Full:
+                continue
+
+    catchup = _CatchUp(session, deliver, stop)
+    live_topics: set[str] = set()
 
     def on_sample(sample: zenoh.Sample) -> None:
+        topic = str(sample.key_expr)
+        if topic not in live_topics:
+            # Its publisher is reachable now: ask it for what was missed, unless its
+            # liveliness token (watched below) came first and it is being asked already.
+            live_topics.add(topic)
+            if not catchup.covers(topic):
+                catchup.want(bus.replay_key(topic), recorded.last_t_ns.get(topic))
         try:
-            inbox.put_nowait((str(sample.key_expr), sample.payload.to_bytes()))
+            inbox.put_nowait((topic, sample.payload.to_bytes()))
         except queue.Full:
             health.count("dropped_inbox_full")
 
@@ -203,6 +456,10 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
 
     prefix = farm_prefix(b.farm) if st.all_scales else scale_prefix(b.farm, b.scale)
     sub = bus.declare_subscriber(session, prefix, on_sample, recover=True)
+    sources = bus.watch_replay_sources(
+        session, prefix,
+        lambda key, alive: catchup.source(key, alive, recorded.last_t_ns.get(bus.replay_topic(key))))
+    catchup.start()
     queryables = [
         session.declare_queryable(KEYS["reference"].expr(b.farm, tag="*"), on_reference),
         session.declare_queryable(KEYS["cow_history"].expr(b.farm, tag="*"), on_history),
@@ -224,6 +481,8 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         if not seen.add((topic, head.seq, head.t_ns)):
             health.count("duplicates_skipped")
             return
+        if key.name == "samples":
+            account_samples(topic, data)
         recorder = recorder_for(topic.split("/")[2])
         if recorder.write(topic, key.message.SCHEMA, data, head.t_ns, head.t_ns, head.seq):
             health.count("recorded")
@@ -244,6 +503,40 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
                 status=w.status, crowded=w.crowded,
                 recording=recorder.current.name if recorder.current else ""))
             store_pending()
+
+    def account_samples(topic: str, data: bytes) -> None:
+        try:
+            ext = _EXTENT.decode(data)
+        except msgspec.DecodeError:
+            return  # recorded as it came; the index is no use
+        ledger = ledgers.get(topic)
+        if ledger is None:
+            ledger = ledgers[topic] = SampleLedger()
+        since = ledger.end_t_ns
+        if ledger.add(ext.first_index, len(ext.sample_t_ns), ext.t_ns):
+            hole = ledger.holes[-1]
+            log.info("samples %d to %d of %s missing: asking its publishers", hole.start,
+                     hole.end - 1, topic)
+            ledger.stamp(catchup.want(bus.replay_key(topic), since))
+        health.counters["samples_missing"] = sum(lg.missing for lg in ledgers.values())
+
+    def answered(a: _Answered) -> None:
+        topic = bus.replay_topic(a.key)
+        health.count("replays_answered")
+        sent = sum(e.sent for e in a.ends)
+        log.info("%s answered a replay (attempt %d): %d messages held, %d sent", a.key, a.attempts,
+                 sum(e.held for e in a.ends), sent)
+        ledger = ledgers.get(topic)
+        if ledger is None or not a.key.endswith(f"/{bus.REPLAY}/*"):
+            return  # only an answer of every publisher of the key settles its holes
+        for start, end in ledger.settle(a.ticket):
+            oldest = min((e.first_t_ns for e in a.ends if e.held), default=-1)
+            health.count("samples_lost", end - start)
+            log.error("samples %d to %d of %s are lost: no publisher holds them (the oldest one held "
+                      "is from t_ns %d); acquire was down then, or they left its cache", start,
+                      end - 1, topic, oldest)
+            health.set("degraded", f"{end - start} samples of {topic} lost")
+        health.counters["samples_missing"] = sum(lg.missing for lg in ledgers.values())
 
     pending: list[Weighing] = []
     db_failing = False
@@ -278,10 +571,16 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         db_failing = False
 
     health.set("ok", f"recording {prefix} to {folder}")
+    def take(item: tuple[str, bytes] | _Answered) -> None:
+        if isinstance(item, _Answered):
+            answered(item)
+        else:
+            handle(*item)
+
     try:
         while not stop.is_set():
             try:
-                handle(*inbox.get(timeout=0.2))
+                take(inbox.get(timeout=0.2))
             except queue.Empty:
                 pass
             for recorder in recorders.values():
@@ -290,9 +589,11 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
                 store_pending()
             health.tick()
         sub.undeclare()
+        sources.undeclare()
+        catchup.join(REPLAY_TIMEOUT_S)
         while True:
             try:
-                handle(*inbox.get_nowait())
+                take(inbox.get_nowait())
             except queue.Empty:
                 break
         store_pending()

@@ -3,6 +3,8 @@
 import threading
 import time
 
+import pytest
+
 from shared import bus
 from shared import messages as m
 from shared.config import BusSettings
@@ -79,3 +81,61 @@ def test_a_peer_started_before_its_router_finds_it(hub_endpoint):
             hub.close()
     finally:
         early.close()
+
+
+def _weight(pub: bus.Publisher, t_ns: int) -> m.Weight:
+    return m.Weight(seq=pub.next_seq(), t_ns=t_ns, scale="s", crossing_index=0, tag="982000001088420",
+                    weight_kg=600.0, uncertainty_kg=1.0, status="ok", method="mean")
+
+
+def test_a_cached_publisher_replays_what_it_holds_and_says_it_answered(hub_endpoint):
+    hub = bus.open_session(BusSettings(mode="router", listen=(hub_endpoint,), connect=()))
+    a = bus.open_session(BusSettings(connect=(hub_endpoint,)))
+    b = bus.open_session(BusSettings(connect=(hub_endpoint,)))
+    key = "walkweigh/t/s/weights"
+    try:
+        sources = []
+        watch = bus.watch_replay_sources(b, "walkweigh/t/s/**", lambda k, alive: sources.append((k, alive)))
+        pub = bus.Publisher(a, key, cache=5)
+        for i in range(8):
+            pub.put(_weight(pub, 1000 + i))
+        assert _wait(lambda: len(sources) == 1)
+        ((source, alive),) = sources
+        assert alive and bus.replay_topic(source) == key
+        got: list[tuple[str, int]] = []
+
+        def collect(k, data):
+            got.append((k, m.decode(m.Weight, data).seq))
+
+        ends = bus.replay(b, bus.replay_key("walkweigh/t/s/**"), None, collect, 5.0)
+        # The last 5 of 8, in order, then the end that says so.
+        assert got == [(key, s) for s in (3, 4, 5, 6, 7)]
+        assert ends == [bus.ReplayEnd(source=source, held=5, sent=5, first_t_ns=1003, first_seq=3)]
+        got.clear()
+        ends = bus.replay(b, source, 1006, collect, 5.0)
+        assert got == [(key, 6), (key, 7)] and ends[0].sent == 2 and ends[0].held == 5
+        pub.undeclare()
+        assert _wait(lambda: (source, False) in sources)
+        got.clear()
+        assert bus.replay(b, bus.replay_key(key), None, collect, 0.5) == [] and got == []
+        watch.undeclare()
+    finally:
+        for s in (a, b, hub):
+            s.close()
+
+
+def test_a_plain_publisher_serves_no_replay(hub_endpoint):
+    hub = bus.open_session(BusSettings(mode="router", listen=(hub_endpoint,), connect=()))
+    try:
+        pub = bus.Publisher(hub, "walkweigh/t/s/weights", cache=0)
+        pub.put(_weight(pub, 1))
+        assert bus.replay(hub, bus.replay_key("walkweigh/t/s/weights"), None, lambda k, d: None, 0.3) == []
+        pub.undeclare()
+    finally:
+        hub.close()
+
+
+def test_replay_keys_map_back_to_their_key():
+    assert bus.replay_topic(bus.replay_key("walkweigh/f/s/raw/samples", "ab12")) == "walkweigh/f/s/raw/samples"
+    with pytest.raises(ValueError, match="not a replay key"):
+        bus.replay_topic("walkweigh/f/s/raw/samples")

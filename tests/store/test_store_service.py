@@ -279,3 +279,165 @@ def test_nothing_is_lost_while_the_store_is_down(system):
     d.close()
     assert stored == Counter((w.crossing_index, w.t_ns, w.tag) for w in weights)
     assert len(_records(data, WEIGHTS)) == len(weights)
+
+
+def test_sample_ledger_opens_fills_and_settles_holes():
+    ledger = store_service.SampleLedger(end=40, end_t_ns=7)
+    assert not ledger.add(40, 20, 8)  # contiguous with what was recorded
+    assert ledger.add(100, 20, 12)  # 60..99 never came
+    assert (ledger.end, ledger.end_t_ns, ledger.missing) == (120, 12, 40)
+    ledger.stamp(3)
+    assert not ledger.add(120, 20, 13)
+    assert ledger.add(160, 20, 15)  # a second hole, asked later
+    ledger.stamp(5)
+    assert not ledger.add(60, 20, 9)  # a replay fills part of the first one
+    assert ledger.missing == 20 + 20
+    assert not ledger.add(40, 20, 8)  # a batch twice changes nothing
+    assert ledger.settle(4) == [(80, 100)]  # answered as ticket 4: only the hole asked by 3 is proven gone
+    assert ledger.missing == 20
+    assert not ledger.add(140, 20, 14)
+    assert ledger.settle(9) == [] and ledger.missing == 0 and ledger.end == 180
+
+
+def test_sample_ledger_without_a_recording_starts_at_the_first_batch():
+    ledger = store_service.SampleLedger()
+    assert not ledger.add(500, 20, 1)  # acquire ran before the store's first start
+    assert not ledger.add(0, 20, 0)  # older batches from the caches are no hole
+    assert ledger.add(540, 20, 3) and ledger.holes[0].start == 520
+    assert ledger.settle(1) == []  # no replay asked after it opened yet
+
+
+class _Source:
+    """A cached raw-samples publisher in its own peer session, as acquire's: batches of 20 samples
+    with acquire's running index, from a thread, until stopped."""
+
+    def __init__(self, hub: str, first_index: int = 0, period_s: float = 0.002) -> None:
+        self.session = bus.open_session(BusSettings(connect=(hub,), listen=("tcp/127.0.0.1:0",)))
+        self.pub = bus.Publisher(self.session, SAMPLES)
+        self.next_index = first_index
+        self._period_s = period_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            t = T0 + self.next_index * 10_000_000
+            self.pub.put(m.SampleBatch(seq=self.pub.next_seq(), t_ns=t, scale=SCALE, rate_hz=100.0,
+                                       sample_t_ns=[t + k * 10_000_000 for k in range(20)],
+                                       force_kg=[600.0] * 20, flags=[], first_index=self.next_index))
+            self.next_index += 20
+            time.sleep(self._period_s)
+
+    def start(self) -> _Source:
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(10)
+
+    def close(self) -> None:
+        self.stop()
+        self.pub.undeclare()
+        self.session.close()
+
+
+T0 = 1_765_000_000 * 10**9
+
+
+def _indices(data: Path) -> Counter:
+    """How often each sample index is in the recordings (files still being written included)."""
+    out: Counter = Counter()
+    for path in sorted((data / "recordings").glob("*.mcap")):
+        try:
+            for r in read_records(path):
+                if r.topic == SAMPLES:
+                    b = r.decode()
+                    out.update(range(b.first_index, b.first_index + len(b.force_kg)))
+        except ValueError:
+            pass  # a file just created, its header not flushed yet
+    return out
+
+
+def _store_log_says(system: _System, text: str) -> bool:
+    return any(text in p.read_text() for p in system.folder.glob("store-*.log"))
+
+
+def test_kill_9_at_the_worst_moments_loses_no_raw_sample(system):
+    """The store killed within its first second, then again and restarted while it cannot reach
+    the caches at first; publishing goes on at a high rate all along.
+
+    The first restart fetches what the store missed, and is killed before it flushed any of it.
+    At the second kill the router goes down with the store, and the store restarts before it is
+    back: the history query of its recovering subscriber reaches no cache (it is neither
+    answered nor repeated), and once the router is back live samples come before any late
+    history. What the publisher's cache holds must all end up in the recording, every index once.
+    """
+    data = system.folder / "data"
+    system.start("store")
+    _wait(system.store_ready, 60, "the store")
+    source = _Source(system.hub_endpoint).start()
+    try:
+        _wait(lambda: len(_indices(data)) >= 2000, 60, "the first recorded chunks")
+        system.procs["store"].send_signal(signal.SIGKILL)
+        assert system.stop("store") == -signal.SIGKILL
+        recorded_end = max(_indices(data)) + 1
+        system.start("store")
+        _wait(system.store_ready, 60, "the restarted store")
+        time.sleep(0.3)
+        system.procs["store"].send_signal(signal.SIGKILL)  # in its first second
+        assert system.stop("store") == -signal.SIGKILL
+        system.hub.close()
+        system.start("store")
+        _wait(lambda: _store_log_says(system, "will not be recorded again"), 60, "the store's restart")
+        time.sleep(3.0)  # its subscriber declared and its first history query done, with no router
+        system.hub = bus.open_session(BusSettings(mode="router", listen=(system.hub_endpoint,), connect=()))
+        _wait(system.store_ready, 60, "the restarted store through the new router")
+        time.sleep(1.0)
+        source.stop()
+        sent = source.next_index
+        # What the store has to fetch back fits the publisher's cache: nothing here is gone.
+        assert (sent - recorded_end) // 20 < bus.DEFAULT_CACHE
+        try:
+            _wait(lambda: set(_indices(data)) >= set(range(sent)), 60, "every sample in the recordings")
+        finally:
+            missing = sorted(set(range(0, sent, 20)) - set(_indices(data)))
+            print(f"{sent // 20} batches sent, first recording ended at {recorded_end}, missing "
+                  f"{len(missing)}: {missing[:3]}..{missing[-3:]}\n{system.log('store')}")
+    finally:
+        source.close()
+    assert system.stop("store") == 0
+    index = _indices(data)
+    assert sorted(index) == list(range(sent)), "raw samples lost"
+    assert max(index.values()) == 1, "a raw sample recorded twice"
+    assert not _store_log_says(system, "are lost")
+
+
+def test_samples_no_cache_holds_are_counted_lost(system):
+    """acquire and the store both killed: what only the dead acquire held is gone, counted exactly."""
+    data = system.folder / "data"
+    system.start("store")
+    _wait(system.store_ready, 60, "the store")
+    first = _Source(system.hub_endpoint, period_s=0.01).start()
+    _wait(lambda: len(_indices(data)) >= 400, 60, "the first recorded chunks")
+    system.procs["store"].send_signal(signal.SIGKILL)
+    assert system.stop("store") == -signal.SIGKILL
+    first.close()  # acquire gone, its cache with it
+    recorded_end = max(_indices(data)) + 1
+    resume = first.next_index + 2000  # a restarted acquire continues its timeline further on
+    health: list[m.Health] = []
+    hsub = bus.subscribe(system.hub, KEYS["health"].expr(FARM, SCALE, service="store"), m.Health,
+                         lambda k, h: health.append(h))
+    second = _Source(system.hub_endpoint, first_index=resume, period_s=0.01).start()
+    try:
+        system.start("store")
+        _wait(lambda: any(h.counters.get("samples_lost") for h in health), 60, "the loss in Health")
+        second.stop()
+        _wait(lambda: set(_indices(data)) >= set(range(resume, second.next_index)), 60,
+              "the second acquire's samples")
+    finally:
+        second.close()
+        hsub.undeclare()
+    assert max(h.counters.get("samples_lost", 0) for h in health) == resume - recorded_end
+    assert min(_indices(data).keys() - set(range(recorded_end))) == resume
+    assert _store_log_says(system, f"samples {recorded_end} to {resume - 1} of {SAMPLES} are lost")
