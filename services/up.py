@@ -5,7 +5,9 @@ other). The services are started as ``python -m services.<name>``, downstream fi
 acquire only once the others report healthy, so nothing published is missed. A service that
 dies is reported and restarted with backoff; a restarted acquire continues the simulated or
 replayed session where its clock is now (``services.acquire.service.Timeline``), so what is
-lost is the samples of the time it was down, and no cow is weighed twice. On Ctrl-C, SIGTERM
+lost is the samples of the time it was down, and no cow is weighed twice. A restarted segment
+or estimate takes back from its upstream's cache what it missed; a weight that then comes
+twice (the same ``(scale, crossing_index, t_ns)``, as store keys it) is printed once. On Ctrl-C, SIGTERM
 or ``--duration`` the system stops upstream first — acquire, then segment (which closes its
 open crossing), estimate and store — each given time to drain what it holds.
 """
@@ -22,6 +24,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -35,6 +38,8 @@ from shared.service import settings_from_args, setup_logging
 log = logging.getLogger("walkweigh.up")
 
 ORDER = ("store", "estimate", "segment", "acquire")
+#: Weights remembered to print each once: more than estimate's cache can send again.
+PRINTED_REMEMBERED = 20_000
 READY_TIMEOUT_S = 60.0
 MAX_BACKOFF_S = 30.0
 
@@ -137,10 +142,20 @@ def up(args: argparse.Namespace, environ: Mapping[str, str]) -> int:
     healthy: set[str] = set()
     out_lock = threading.Lock()
     weights = 0
+    printed: set[tuple[str, int, int]] = set()
+    printed_order: deque[tuple[str, int, int]] = deque()
 
     def on_weight(key: str, w: m.Message) -> None:
         nonlocal weights
         assert isinstance(w, m.Weight)
+        ident = (w.scale, w.crossing_index, w.t_ns)
+        with out_lock:
+            if ident in printed:
+                return
+            printed.add(ident)
+            printed_order.append(ident)
+            if len(printed_order) > PRINTED_REMEMBERED:
+                printed.discard(printed_order.popleft())
         weights += 1
         with out_lock:
             if args.json:

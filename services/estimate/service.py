@@ -1,14 +1,31 @@
-"""The estimate service shell: crossings in, weights out."""
+"""The estimate service shell: crossings in, weights out.
+
+Each crossing is weighed once. A crossing is known by its scale and its section
+``[t_on_ns, t_off_ns)``: sections of one scale follow each other, so a crossing whose section
+lies mostly (more than half of the shorter one) inside a section already weighed is that
+crossing again (:class:`Weighed`). It comes again when segment restarts and segments what
+acquire still caches (``services/segment/service.py``), also found from a later start (its
+first, partial section) or closed early by a stop (``flush``).
+
+A restarted estimate fetches the crossings segment's publisher still caches (5000) and weighs
+those it has not weighed, so the crossings that closed while it was down get their weight.
+What its previous run had weighed already is weighed again: the same crossing gives the same
+weight with the same ``(scale, crossing_index, t_ns)``, which store and ``walkweigh up`` keep
+once.
+"""
 
 from __future__ import annotations
 
 import argparse
+import bisect
 import logging
 import queue
 import threading
-from collections.abc import Mapping
+from collections import deque
+from collections.abc import Callable, Mapping
 
 import numpy as np
+import zenoh
 
 from services.estimate.weigh import resolve_method, use_models, weigh
 from shared import bus
@@ -24,6 +41,15 @@ from shared.service import (
 
 log = logging.getLogger("walkweigh.estimate")
 
+#: Sections remembered per scale: more than segment's cache can send again.
+SECTIONS_REMEMBERED = 20_000
+#: Sections looked at before a crossing's once one ends before it starts (:meth:`Weighed.seen`).
+LOOK_BEHIND = 4
+#: How long one cache fetch waits for the publishers' answers, seconds.
+FETCH_TIMEOUT_S = 5.0
+#: Fetches while a publisher is alive but no cache answered, and the pause between them, s.
+FETCH_ATTEMPTS, FETCH_RETRY_S = 8, 0.25
+
 
 def weight_message(c: m.Crossing, method: str, seq: int) -> m.Weight:
     """The weight of one crossing message."""
@@ -31,6 +57,93 @@ def weight_message(c: m.Crossing, method: str, seq: int) -> m.Weight:
     return m.Weight(seq=seq, t_ns=c.t_ns, scale=c.scale, crossing_index=c.index, tag=c.tag,
                     weight_kg=est.weight_kg, uncertainty_kg=est.uncertainty_kg, status=est.status,
                     method=est.method, crowded=c.crowded)
+
+
+class Weighed:
+    """The sections of the crossings weighed, per scale; the oldest forgotten first.
+
+    Parameters
+    ----------
+    limit : int
+        Sections remembered per scale (> 0).
+    """
+
+    def __init__(self, limit: int = SECTIONS_REMEMBERED) -> None:
+        if limit <= 0:
+            raise ValueError(f"limit must be > 0, got {limit!r}")
+        self._limit = limit
+        self._starts: dict[str, list[int]] = {}
+        self._ends: dict[str, list[int]] = {}
+        self._order: dict[str, deque[int]] = {}
+
+    def seen(self, scale: str, t_on_ns: int, t_off_ns: int) -> bool:
+        """Whether ``[t_on_ns, t_off_ns)`` on ``scale`` is mostly a section already weighed."""
+        starts, ends = self._starts.get(scale, []), self._ends.get(scale, [])
+        length = max(1, t_off_ns - t_on_ns)
+        j = bisect.bisect_left(starts, t_off_ns) - 1
+        behind = 0
+        # Sections follow each other, so their ends grow with their starts; a few more are
+        # looked at past the first that ends before this one starts, in case one ran long.
+        while j >= 0 and behind < LOOK_BEHIND:
+            overlap = min(ends[j], t_off_ns) - max(starts[j], t_on_ns)
+            if overlap > 0 and 2 * overlap > min(length, max(1, ends[j] - starts[j])):
+                return True
+            if ends[j] <= t_on_ns:
+                behind += 1
+            j -= 1
+        return False
+
+    def add(self, scale: str, t_on_ns: int, t_off_ns: int) -> None:
+        """Remember the section of a crossing weighed."""
+        starts = self._starts.setdefault(scale, [])
+        ends = self._ends.setdefault(scale, [])
+        order = self._order.setdefault(scale, deque())
+        i = bisect.bisect_right(starts, t_on_ns)
+        starts.insert(i, t_on_ns)
+        ends.insert(i, t_off_ns)
+        order.append(t_on_ns)
+        if len(order) > self._limit:
+            k = bisect.bisect_left(starts, order.popleft())
+            del starts[k], ends[k]
+
+    def __len__(self) -> int:
+        return sum(len(s) for s in self._starts.values())
+
+
+def fetch_cached(session, key: str, kind: type[m.Message], stop: threading.Event,
+                 on_error: Callable[[str, Exception], None] | None = None) -> list[m.Message]:
+    """What the cached publishers of ``key`` hold now, decoded (as in the segment service).
+
+    Asks the caches of the Zenoh advanced publishers (``<key>/@adv/pub/**``, the layout of
+    ``zenoh.ext``) and waits until every one reached has answered; asks again a few times while
+    a publisher is alive (its liveliness token) but no cache answered (routes still being set up
+    just after the session opened). Empty when no publisher is alive or none holds anything.
+    """
+    selector = f"{key}/@adv/pub/**"
+    for attempt in range(FETCH_ATTEMPTS):
+        got: list[m.Message] = []
+        try:
+            replies = session.get(selector, target=zenoh.QueryTarget.ALL,
+                                  consolidation=zenoh.ConsolidationMode.NONE,
+                                  accept_replies=zenoh.ReplyKeyExpr.ANY, timeout=FETCH_TIMEOUT_S)
+            for reply in replies:
+                if reply.ok is None:
+                    continue
+                try:
+                    got.append(m.decode(kind, reply.ok.payload.to_bytes()))
+                except Exception as exc:  # noqa: BLE001 - a bad payload is a counted rejection
+                    if on_error is not None:
+                        on_error(key, exc)
+            alive = bool(got) or any(r.ok is not None for r in session.liveliness().get(
+                selector, timeout=FETCH_TIMEOUT_S))
+        except zenoh.ZError as exc:
+            log.warning("fetching the cache of %s failed: %s", key, exc)
+            got, alive = [], True
+        if got or not alive:
+            return got
+        if attempt + 1 < FETCH_ATTEMPTS and stop.wait(FETCH_RETRY_S):
+            break
+    return []
 
 
 def main(session, settings: Settings, stop: threading.Event) -> int:
@@ -41,22 +154,51 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
     health = Health(session, settings, "estimate")
     pub = bus.Publisher(session, KEYS["weights"].expr(b.farm, b.scale))
     inbox: queue.Queue[m.Crossing] = queue.Queue(maxsize=10_000)
+    weighed = Weighed()
+    fetched = False  # a cache fetch brought something
+    first = True  # no live crossing seen yet
 
     def on_error(key: str, exc: Exception) -> None:
         health.count("rejected_payload")
         log.warning("rejected a payload on %s: %s", key, exc)
 
-    sub = bus.subscribe(session, KEYS["crossings"].expr(b.farm, b.scale), m.Crossing,
-                        lambda key, msg: inbox.put(msg), on_error)
+    crossings_key = KEYS["crossings"].expr(b.farm, b.scale)
+    sub = bus.subscribe(session, crossings_key, m.Crossing, lambda key, msg: inbox.put(msg), on_error)
     health.set("ok", f"method {method}")
 
-    def handle(c: m.Crossing) -> None:
+    def weigh_once(c: m.Crossing) -> bool:
+        if weighed.seen(c.scale, c.t_on_ns, c.t_off_ns):
+            health.count("crossings_duplicate")
+            return False
+        weighed.add(c.scale, c.t_on_ns, c.t_off_ns)
         w = weight_message(c, method, pub.next_seq())
         pub.put(w)
         health.count("weights_out")
         health.count(f"weights_{w.status}")
+        return True
+
+    def catch_up() -> None:
+        """Weigh what segment's cache holds and was not weighed here, oldest first."""
+        nonlocal fetched
+        cached = fetch_cached(session, crossings_key, m.Crossing, stop, on_error)
+        if not cached:
+            return
+        fetched = True
+        n = sum(weigh_once(c) for c in sorted(cached, key=lambda c: (c.scale, c.t_on_ns)))
+        health.count("crossings_recovered", n)
+        log.info("weighed %d of the %d crossings segment's cache held", n, len(cached))
+
+    def handle(c: m.Crossing) -> None:
+        nonlocal first
+        if first and not fetched and c.seq > 0:
+            # The first crossing seen was not its publisher's first: a restart whose fetch,
+            # right after the session opened, reached no cache. It is reachable now.
+            catch_up()
+        first = False
+        weigh_once(c)
 
     try:
+        catch_up()
         work_inbox(inbox, handle, stop, health.tick)
     finally:
         sub.undeclare()

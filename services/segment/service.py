@@ -2,6 +2,18 @@
 
 Bus callbacks only enqueue; one worker thread feeds the :class:`Segmenter` core, so the core
 sees one ordered stream and reference-weight queries never run inside a Zenoh callback.
+
+A restarted segment loses nothing acquire still holds: before it takes live input it fetches
+the sample batches and tag reads acquire's publishers keep in their caches
+(:func:`fetch_cached`, 5000 messages per key) and segments them again from the oldest, in
+time order, so the crossing that was open when it died, and those that closed while it was
+down, are found as if it had never stopped. Crossings it had published already come out again;
+estimate recognises them (``services/estimate/service.py``). The core gives the same crossings
+for any chunking, and its zero tracker forgets where it started once the platform has been
+empty a few seconds, so a crossing found again has the same section times. It fetches again
+when the first live message shows a publisher that published before it (the first fetch, right
+after the session opens, can reach no cache yet). What comes both from a cache and live is fed
+once. Detector traces of the samples fetched back are not published again.
 """
 
 from __future__ import annotations
@@ -10,9 +22,11 @@ import argparse
 import logging
 import queue
 import threading
+from collections import deque
 from collections.abc import Callable, Mapping
 
 import numpy as np
+import zenoh
 
 from services.segment.crossings import Crossing
 from services.segment.stream import SegmentStream
@@ -38,6 +52,59 @@ def crossing_message(c: Crossing, scale: str, seq: int) -> m.Crossing:
         t_start_ns=int(c.t_start_ns), t_end_ns=int(c.t_end_ns), stages=list(c.stages),
         crowded=bool(c.crowded), status=c.status, reason=c.reason, rate_hz=float(c.rate_hz),
         samples_kg=[float(x) for x in np.asarray(c.samples_kg, dtype=np.float64)])
+
+
+#: How long one cache fetch waits for the publishers' answers, seconds.
+FETCH_TIMEOUT_S = 5.0
+#: Fetches while a publisher is alive but no cache answered (routes still being set up), and the
+#: pause between them, seconds.
+FETCH_ATTEMPTS, FETCH_RETRY_S = 8, 0.25
+#: Tag reads remembered to feed each read once (a cache and the live stream both bring it).
+TAGS_REMEMBERED = 10_000
+
+
+def fetch_cached(session, key: str, kind: type[m.Message], stop: threading.Event,
+                 on_error: Callable[[str, Exception], None] | None = None) -> list[m.Message]:
+    """What the cached publishers of ``key`` hold now (:class:`shared.bus.Publisher`), decoded.
+
+    Asks the caches of the Zenoh advanced publishers (``<key>/@adv/pub/**``, the layout of
+    ``zenoh.ext``) and waits until every one reached has answered: a Zenoh query ends when all
+    its queryables have replied. While a publisher of ``key`` is alive (its liveliness token)
+    but no cache has answered, it asks again, a few times: just after a session opens, the
+    routes to the queryables may not be known yet. An alive publisher with an empty cache also
+    answers nothing, so after ``FETCH_ATTEMPTS`` it gives up.
+
+    Returns
+    -------
+    list of Message
+        Every cached message of type ``kind`` (each publisher's in its order); empty when no
+        publisher is alive or none holds anything.
+    """
+    selector = f"{key}/@adv/pub/**"
+    for attempt in range(FETCH_ATTEMPTS):
+        got: list[m.Message] = []
+        try:
+            replies = session.get(selector, target=zenoh.QueryTarget.ALL,
+                                  consolidation=zenoh.ConsolidationMode.NONE,
+                                  accept_replies=zenoh.ReplyKeyExpr.ANY, timeout=FETCH_TIMEOUT_S)
+            for reply in replies:
+                if reply.ok is None:
+                    continue
+                try:
+                    got.append(m.decode(kind, reply.ok.payload.to_bytes()))
+                except Exception as exc:  # noqa: BLE001 - a bad payload is a counted rejection
+                    if on_error is not None:
+                        on_error(key, exc)
+            alive = bool(got) or any(r.ok is not None for r in session.liveliness().get(
+                selector, timeout=FETCH_TIMEOUT_S))
+        except zenoh.ZError as exc:
+            log.warning("fetching the cache of %s failed: %s", key, exc)
+            got, alive = [], True
+        if got or not alive:
+            return got
+        if attempt + 1 < FETCH_ATTEMPTS and stop.wait(FETCH_RETRY_S):
+            break
+    return []
 
 
 class _ReferenceCache:
@@ -70,6 +137,11 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
     stream = SegmentStream(settings.segment.min_alone_s, settings.segment.long_crossing_s,
                            _ReferenceCache(ask))
     expected_index: int | None = None
+    last_t: int | None = None  # time of the newest sample fed
+    tags_fed: set[tuple[int, str]] = set()
+    tags_order: deque[tuple[int, str]] = deque()
+    recovering = False  # feeding what a cache held: traces were published before, or are stale
+    fetched = False  # a cache fetch brought something
 
     def on_error(key: str, exc: Exception) -> None:
         health.count("rejected_payload")
@@ -78,9 +150,11 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
     def enqueue(key: str, msg: m.Message) -> None:
         inbox.put(msg)
 
+    samples_key = KEYS["samples"].expr(b.farm, b.scale)
+    tags_key = KEYS["tags"].expr(b.farm, b.scale)
     subs = [
-        bus.subscribe(session, KEYS["samples"].expr(b.farm, b.scale), m.SampleBatch, enqueue, on_error),
-        bus.subscribe(session, KEYS["tags"].expr(b.farm, b.scale), m.TagRead, enqueue, on_error),
+        bus.subscribe(session, samples_key, m.SampleBatch, enqueue, on_error),
+        bus.subscribe(session, tags_key, m.TagRead, enqueue, on_error),
     ]
 
     def emit(found: list[Crossing]) -> None:
@@ -88,12 +162,14 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
             crossings_pub.put(crossing_message(c, b.scale, crossings_pub.next_seq()))
             health.count("crossings_out")
             health.count(f"crossings_{c.status}")
+            if recovering:
+                health.count("crossings_recovered")
         seg = stream.segmenter
         if seg is None:
             return
         t, filt, det = seg.drain_trace()
         tr = seg.drain_transients()
-        if len(t):
+        if len(t) and not recovering:
             trace_pub.put(m.DetectorTrace(
                 seq=trace_pub.next_seq(), t_ns=int(t[0]), scale=b.scale,
                 sample_t_ns=[int(x) for x in t], filtered_kg=[float(x) for x in filt],
@@ -114,29 +190,90 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
                 health.count(name, n - reported[name])
                 reported[name] = n
 
+    def feed_batch(msg: m.SampleBatch) -> bool:
+        """Segment one batch; False if it was fed already (it came from a cache and live)."""
+        nonlocal expected_index, last_t
+        if not msg.sample_t_ns:
+            return False
+        if (expected_index is not None and last_t is not None and msg.first_index < expected_index
+                and msg.sample_t_ns[-1] <= last_t):
+            # Behind both the index and the time fed: a batch seen before, not a restarted
+            # source (whose index starts again at 0 with later times).
+            health.count("batches_duplicate")
+            return False
+        if expected_index is not None and msg.first_index != expected_index:
+            health.count("sample_gaps")
+            log.warning("sample gap: expected index %d, got %d", expected_index, msg.first_index)
+        expected_index = msg.first_index + len(msg.force_kg)
+        last_t = msg.sample_t_ns[-1] if last_t is None else max(last_t, msg.sample_t_ns[-1])
+        health.count("samples_in", len(msg.force_kg))
+        # The rate the timestamps show, not only the declared one (shared with process).
+        rate = m.batch_rate_hz(msg)
+        if rate != msg.rate_hz and stream.segmenter is None:
+            health.count("rate_mismatch")
+            log.warning("samples declared at %g Hz arrive at %.4g Hz: segmenting at %.4g Hz",
+                        msg.rate_hz, rate, rate)
+        emit(stream.samples(np.asarray(msg.sample_t_ns, dtype=np.int64),
+                            np.asarray(msg.force_kg, dtype=np.float64), rate))
+        return True
+
+    def feed_tag(msg: m.TagRead) -> bool:
+        """Hand one tag read to the core; False if it was fed already."""
+        ident = (msg.t_ns, msg.tag)
+        if ident in tags_fed:
+            health.count("tags_duplicate")
+            return False
+        tags_fed.add(ident)
+        tags_order.append(ident)
+        if len(tags_order) > TAGS_REMEMBERED:
+            tags_fed.discard(tags_order.popleft())
+        health.count("tags_in")
+        emit(stream.tag(msg.t_ns, msg.tag))
+        return True
+
+    def catch_up() -> None:
+        """Segment what acquire's caches hold, oldest first, samples and tags in time order."""
+        nonlocal recovering, fetched
+        batches = fetch_cached(session, samples_key, m.SampleBatch, stop, on_error)
+        tags = fetch_cached(session, tags_key, m.TagRead, stop, on_error)
+        if not batches and not tags:
+            return
+        fetched = True
+        # A tag read before the samples of its time, as the live stream brings them; the core
+        # takes any order within its tag lateness, so this is the order of a recording.
+        events = sorted([*((x.sample_t_ns[0] if x.sample_t_ns else x.t_ns, 1, x.first_index, x)
+                           for x in batches), *((x.t_ns, 0, 0, x) for x in tags)],
+                        key=lambda e: e[:3])
+        n_samples = n_tags = 0
+        recovering = True
+        try:
+            for *_, msg in events:
+                if isinstance(msg, m.SampleBatch):
+                    n_samples += len(msg.force_kg) if feed_batch(msg) else 0
+                else:
+                    n_tags += feed_tag(msg)
+                count_rejections()
+        finally:
+            recovering = False
+        health.count("samples_recovered", n_samples)
+        health.count("tags_recovered", n_tags)
+        log.info("segmented again what the caches held: %d samples, %d tag reads, %d crossings",
+                 n_samples, n_tags, health.counters["crossings_recovered"])
+
     def handle(msg: m.Message) -> None:
-        nonlocal expected_index
         if isinstance(msg, m.SampleBatch):
-            if expected_index is not None and msg.first_index != expected_index:
-                health.count("sample_gaps")
-                log.warning("sample gap: expected index %d, got %d", expected_index, msg.first_index)
-            expected_index = msg.first_index + len(msg.force_kg)
-            health.count("samples_in", len(msg.force_kg))
-            # The rate the timestamps show, not only the declared one (shared with process).
-            rate = m.batch_rate_hz(msg)
-            if rate != msg.rate_hz and stream.segmenter is None:
-                health.count("rate_mismatch")
-                log.warning("samples declared at %g Hz arrive at %.4g Hz: segmenting at %.4g Hz",
-                            msg.rate_hz, rate, rate)
-            emit(stream.samples(np.asarray(msg.sample_t_ns, dtype=np.int64),
-                                np.asarray(msg.force_kg, dtype=np.float64), rate))
+            if not fetched and expected_index is None and (msg.first_index > 0 or msg.seq > 0):
+                # The stream began before this segmenter: a restart whose first fetch, right
+                # after the session opened, reached no cache. The publisher is reachable now.
+                catch_up()
+            feed_batch(msg)
         elif isinstance(msg, m.TagRead):
-            health.count("tags_in")
-            emit(stream.tag(msg.t_ns, msg.tag))
+            feed_tag(msg)
         count_rejections()
 
     health.set("ok", "waiting for samples")
     try:
+        catch_up()
         work_inbox(inbox, handle, stop, health.tick)
         emit(stream.flush())
     finally:
