@@ -781,6 +781,8 @@ class Segmenter:
         ref = self.reference_weight(ep.sec_tag) if ep.sec_tag is not None else None
         if ref is not None and not (math.isfinite(ref) and ref > 0):
             ref = None
+        # her own (first) read: she is not alone with four legs before it
+        read_at = ep.sec_read if ep.sec_tag is not None else None
         b_cut = b
         hind_on: int | None = None  # the last rise before the read that was her own hind-on
         if right_kind == "tag":
@@ -793,9 +795,9 @@ class Segmenter:
                     continue
                 before = [sub for sub in subs
                           if ep.sec_cut <= (sub.start + sub.end) // 2 and sub.end <= k]
-                if ep.sec_left == "tag":
+                if read_at is not None:
                     # judged as the choice will judge them: not alone before her own read
-                    before = [self._clip_core(ep, sub, a + self._guard) for sub in before]
+                    before = [self._clip_core(ep, sub, read_at + self._guard) for sub in before]
                 if any(self.cost.judge(sub, ref)[0] for sub in before):
                     b_cut = k
                     break
@@ -805,11 +807,12 @@ class Segmenter:
             # the two step-ons bound this cow's stretch: no subsection may straddle them
             subs, _, _ = self._subsections(ep, lo, hi, lo_kind, hi_kind, [*forced, b_cut])
         mine = [s for s in subs if ep.sec_cut <= (s.start + s.end) // 2 < b_cut]
-        if ep.sec_left == "tag":
+        if read_at is not None:
             # the antenna is near mid-platform and the hind hooves are a body length behind
             # the ear: when her tag is read her hind legs are not on yet, so she cannot be
-            # alone with four legs before the read
-            mine = [self._clip_core(ep, sub, a + self._guard) for sub in mine]
+            # alone with four legs before the read -- in the first section of an episode too,
+            # where a cow whose read was missed may have stood alone before her
+            mine = [self._clip_core(ep, sub, read_at + self._guard) for sub in mine]
         crowded = ep.n_reads >= 2
         for pk in peaks:
             if a <= pk < b:
@@ -817,7 +820,8 @@ class Segmenter:
         chosen, reason = self._choose(mine, ref, crowded)
         unseen_step_on = crowded and b_cut == b and hind_on is not None
         if chosen is None and unseen_step_on and ref is not None:
-            chosen, reason = self._after_hind_on(ep, mine, hind_on, a, b, ref, reason)
+            chosen, reason = self._after_hind_on(ep, mine, hind_on, a if read_at is None else read_at,
+                                                 b, ref, reason)
         # "long" is about how long she stood alone, before a crowd trims what is kept
         plateau_s = (chosen.core_end - chosen.core_start) / self.params.rate_hz if chosen else 0.0
         leader = ep.sec_cut == ep.start and ep.left == "empty"

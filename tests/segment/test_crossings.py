@@ -557,3 +557,38 @@ def test_missed_read_of_the_next_cow_does_not_give_her_plateau_to_the_first():
     out, _ = run(sc)
     assert [c.status for c in out] == ["ok", "ok"], [c.reason for c in out]
     assert all(inside(c, sc.alone(i)) for i, c in enumerate(out))
+
+
+
+def _sim_crossings(seed, herd_seed, group, params=None):
+    """A seeded simulator session of six cows of a herd (the walkweigh evaluate layout),
+    segmented with the true weights as references."""
+    from services.acquire.simulator import SimParams, make_herd, simulate_session
+
+    herd = make_herd(herd_seed, 54)[6 * group : 6 * group + 6]
+    s = simulate_session(seed, n_cows=6, params=params or SimParams(), herd=herd)
+    refs = dict(herd)
+    seg = Segmenter(SegmenterParams(rate_hz=s.rate_hz), refs.get)
+    out = []
+    for t, tag in sorted((s.t0_ns + int(round(x * 1e9)), tag)
+                         for x, tag in zip(s.tag_t_s, s.tag_ids, strict=True)):
+        out += seg.add_tag(t, tag)
+    out += seg.add_samples(s.t_ns, s.force_kg)
+    return s, out + seg.flush()
+
+
+def test_missed_read_of_the_first_cow_does_not_give_her_plateau_to_the_next():
+    # Development session 3042: cow 3's read is missed, so cow 4's read is the first of the
+    # episode and her section starts where cow 3 stepped on; cow 3's long "2" (703 kg)
+    # lies within 10 % of cow 4's weight (768 kg) and was published as hers (-8.9 %).
+    # No cow stands alone with four legs before her own read (antenna mid-platform, hind
+    # hooves a body length behind the ear), in the first section of an episode too.
+    s, out = _sim_crossings(3042, 3, 4)
+    cow3, cow4 = s.cows[3], s.cows[4]
+    assert not cow3.tag_read_times_s and cow4.tag_read_times_s  # the situation
+    mine = [c for c in out if c.tag == cow4.tag]
+    assert len(mine) == 1
+    c = mine[0]
+    if c.status != "unweighable":
+        assert (c.t_start_ns - s.t0_ns) / 1e9 > cow4.tag_read_times_s[0]
+        assert abs(c.samples_kg.mean() - cow4.weight_kg) < 0.02 * cow4.weight_kg
