@@ -764,25 +764,26 @@ class Segmenter:
             self._base += drop
 
     # ---------------------------------------------------------- analysis
-    def _close(self, ep: _Episode, b: int, right_kind: str) -> tuple[Crossing, int]:
+    def _decide(self, ep: _Episode, b: int, right_kind: str, ref: float | None,
+                read_at: int | None, merge: bool) -> tuple:
+        """The choice of ``_close`` (no side effects).
+
+        ``merge=False`` keeps the pieces between transients apart (see ``_subsections``).
+        Returns ``(chosen, reason, mine, crowded, b_cut, plateau_s, peaks)``.
+        """
         a = ep.sec_start
         lo = max(ep.start, min(a, ep.sec_cut) - self._pad)
         hi = min(ep.end if ep.end is not None else self._n, b + self._pad, self._n)
         lo_kind = ep.left if lo == ep.start else "clip"
         hi_kind = (ep.right or "clip") if ep.end is not None and hi == ep.end else "clip"
         forced = [ep.sec_cut] if lo < ep.sec_cut < hi and ep.sec_cut != ep.start else []
-        subs, peaks, level = self._subsections(ep, lo, hi, lo_kind, hi_kind, forced)
+        subs, peaks, level = self._subsections(ep, lo, hi, lo_kind, hi_kind, forced, merge)
         # The next cow's tag is read some time after she stepped on (the antenna sits
         # mid-platform, the tag is on her ear), so the read is not where this cow's stretch
         # ends: that is the next cow's step-on, the last transient before the read across
         # which the load rises by a pair of legs (gait swings, averaged over a detector
         # window, rise far less; the departing cow's legs only make it fall).  Cutting
         # there keeps the "1+1" stage, which can weigh like this cow, out of her section.
-        ref = self.reference_weight(ep.sec_tag) if ep.sec_tag is not None else None
-        if ref is not None and not (math.isfinite(ref) and ref > 0):
-            ref = None
-        # her own (first) read: she is not alone with four legs before it
-        read_at = ep.sec_read if ep.sec_tag is not None else None
         b_cut = b
         hind_on: int | None = None  # the last rise before the read that was her own hind-on
         if right_kind == "tag":
@@ -805,7 +806,8 @@ class Segmenter:
                     hind_on = k
         if b_cut != b:
             # the two step-ons bound this cow's stretch: no subsection may straddle them
-            subs, _, _ = self._subsections(ep, lo, hi, lo_kind, hi_kind, [*forced, b_cut])
+            subs, _, _ = self._subsections(ep, lo, hi, lo_kind, hi_kind, [*forced, b_cut],
+                                           merge)
         mine = [s for s in subs if ep.sec_cut <= (s.start + s.end) // 2 < b_cut]
         if read_at is not None:
             # the antenna is near mid-platform and the hind hooves are a body length behind
@@ -814,9 +816,6 @@ class Segmenter:
             # where a cow whose read was missed may have stood alone before her
             mine = [self._clip_core(ep, sub, read_at + self._guard) for sub in mine]
         crowded = ep.n_reads >= 2
-        for pk in peaks:
-            if a <= pk < b:
-                self._transients.append(self._time(pk))
         chosen, reason = self._choose(mine, ref, crowded)
         unseen_step_on = crowded and b_cut == b and hind_on is not None
         if chosen is None and unseen_step_on and ref is not None:
@@ -859,6 +858,32 @@ class Segmenter:
                 reason += "; crowded: only the rightmost min_alone_s-long stretch kept"
         if chosen is not None:
             chosen, reason = self._verify(ep, chosen, a, b, right_kind, ref, reason)
+        return chosen, reason, mine, crowded, b_cut, plateau_s, peaks
+
+    def _close(self, ep: _Episode, b: int, right_kind: str) -> tuple[Crossing, int]:
+        a = ep.sec_start
+        ref = self.reference_weight(ep.sec_tag) if ep.sec_tag is not None else None
+        if ref is not None and not (math.isfinite(ref) and ref > 0):
+            ref = None
+        # her own (first) read: she is not alone with four legs before it
+        read_at = ep.sec_read if ep.sec_tag is not None else None
+        d = self._decide(ep, b, right_kind, ref, read_at, merge=True)
+        chosen, reason = d[0], d[1]
+        if (chosen is None and ref is not None and self.params.merge_rel > 0
+                and reason.startswith("no subsection")):
+            # §5.2 merges neighbours that weigh alike (a transition point that does not
+            # exist); when the merged stretches do not weigh like her but one of the pieces
+            # between two transients does, those transients were real (the "1+1" stage of a
+            # crowd can weigh within merge_rel of her "2"): judge the unmerged pieces; a
+            # piece found so is only trusted if the whole published stretch stays within
+            # plateau_tol_rel of its median (no leg step, up or down, at either end)
+            d2 = self._decide(ep, b, right_kind, ref, read_at, merge=False)
+            if d2[0] is not None and self._flat(ep, d2[0]):
+                d = (d2[0], "unmerged: " + d2[1], *d2[2:])
+        chosen, reason, mine, crowded, b_cut, plateau_s, peaks = d
+        for pk in peaks:
+            if a <= pk < b:
+                self._transients.append(self._time(pk))
         level = ref if ref is not None else (chosen.mean_kg if chosen is not None else None)
         if level is None and mine:
             level = max(s.mean_kg for s in mine)
@@ -964,6 +989,18 @@ class Segmenter:
                           "plateau, not weighed")
         return chosen, reason
 
+    def _flat(self, ep: _Episode, sub: Subsection) -> bool:
+        """True if the filtered load on ``sub``'s core never leaves ``plateau_tol_rel`` of its median.
+
+        One stage throughout: no pair of legs stepping on or off at either end.
+        """
+        f = np.array(self._f[sub.core_start - self._base : sub.core_end - self._base])
+        f = f[np.isfinite(f)] - ep.zero_kg
+        if not f.size:
+            return False
+        med = float(np.median(f))
+        return bool(np.all(np.abs(f - med) <= self.params.plateau_tol_rel * abs(med)))
+
     def _clip_core(self, ep: _Episode, sub: Subsection, first: int) -> Subsection:
         """``sub`` with its core starting no earlier than ``first`` (mean and std redone)."""
         if sub.core_start >= first:
@@ -994,7 +1031,8 @@ class Segmenter:
         return float(after.mean() - before.mean())
 
     def _subsections(self, ep: _Episode, lo: int, hi: int, lo_kind: str, hi_kind: str,
-                     forced: list[int]) -> tuple[list[Subsection], list[int], float]:
+                     forced: list[int], merge: bool = True
+                     ) -> tuple[list[Subsection], list[int], float]:
         p = self.params
         f = np.array(self._f[lo - self._base : hi - self._base]) - ep.zero_kg
         d = np.array(self._d[lo - self._base : hi - self._base])
@@ -1049,7 +1087,7 @@ class Segmenter:
 
         subs = [make(bounds[n], bounds[n + 1]) for n in range(len(bounds) - 1)]
         # §5.2: where a transition point does not exist, neighbours weigh alike: merge them
-        while len(subs) > 1 and p.merge_rel > 0:
+        while merge and len(subs) > 1 and p.merge_rel > 0:
             diffs = [abs(subs[n].mean_kg - subs[n + 1].mean_kg) for n in range(len(subs) - 1)]
             diffs = [dd if math.isfinite(dd) and subs[n].right != "cut" else math.inf
                      for n, dd in enumerate(diffs)]

@@ -592,3 +592,19 @@ def test_missed_read_of_the_first_cow_does_not_give_her_plateau_to_the_next():
     if c.status != "unweighable":
         assert (c.t_start_ns - s.t0_ns) / 1e9 > cow4.tag_read_times_s[0]
         assert abs(c.samples_kg.mean() - cow4.weight_kg) < 0.02 * cow4.weight_kg
+
+
+def test_pieces_are_judged_unmerged_when_the_merged_stretch_does_not_weigh_like_her():
+    # Development session 3070, cow 3 (628 kg, slow, alone 43.1-47.6 s): her "2" and the
+    # "1+1" stages around it weigh within merge_rel of each other, so §5.2's merge made one
+    # stretch that weighs unlike her and she was not weighed. Judged apart, her "2" is the
+    # piece between two transients that weighs like her; it is kept only if flat throughout.
+    s, out = _sim_crossings(3070, 3, 7)
+    cow = s.cows[3]
+    mine = [c for c in out if c.tag == cow.tag]
+    assert len(mine) == 1 and mine[0].status in ("ok", "long"), mine[0].reason
+    c = mine[0]
+    a, b = (c.t_start_ns - s.t0_ns) / 1e9, (c.t_end_ns - s.t0_ns) / 1e9
+    tol = 1.0 / s.rate_hz
+    assert any(lo - tol <= a and b <= hi + tol for lo, hi in cow.alone_full_s), (a, b)
+    assert abs(c.samples_kg.mean() - cow.weight_kg) < 0.015 * cow.weight_kg
