@@ -138,6 +138,10 @@ class SegmenterParams:
     next_read_margin_rel : float
         A chosen interval must end this fraction of the cow's own step-on-to-read time
         before the next cow's read (the next cow is on by then), in [0, 1].
+    unseen_step_on_margin_rel : float
+        The same margin when the next cow's step-on was not seen (the stretch's right end is
+        then not marked by it), in [0, 1]: 1 = in a crowd the next cow walks at this cow's
+        pace, so she was on for this cow's whole step-on-to-read time before her read.
     plateau_split_rel : float
         The two halves of a chosen interval must have means within this fraction of the
         level (reference weight, else the interval mean), in (0, 1].
@@ -172,6 +176,7 @@ class SegmenterParams:
     trace_max_s: float = 600.0
     search: str = "dft"
     next_read_margin_rel: float = 0.5
+    unseen_step_on_margin_rel: float = 1.0
     plateau_split_rel: float = 0.05
     slow_detector_s: float | None = None
 
@@ -216,6 +221,9 @@ class SegmenterParams:
         if not 0 <= self.next_read_margin_rel <= 1:
             raise ValueError(
                 f"next_read_margin_rel must be in [0, 1], got {self.next_read_margin_rel!r}")
+        if not 0 <= self.unseen_step_on_margin_rel <= 1:
+            raise ValueError("unseen_step_on_margin_rel must be in [0, 1], got "
+                             f"{self.unseen_step_on_margin_rel!r}")
         if not 0 < self.plateau_split_rel <= 1:
             raise ValueError(
                 f"plateau_split_rel must be in (0, 1], got {self.plateau_split_rel!r}")
@@ -857,7 +865,8 @@ class Segmenter:
                 chosen = self._clip_core(ep, chosen, first)
                 reason += "; crowded: only the rightmost min_alone_s-long stretch kept"
         if chosen is not None:
-            chosen, reason = self._verify(ep, chosen, a, b, right_kind, ref, reason)
+            chosen, reason = self._verify(ep, chosen, a, b, right_kind, ref, reason,
+                                          step_on_seen=b_cut != b)
         return chosen, reason, mine, crowded, b_cut, plateau_s, peaks
 
     def _close(self, ep: _Episode, b: int, right_kind: str) -> tuple[Crossing, int]:
@@ -952,7 +961,8 @@ class Segmenter:
                        f"{p.weight_tol_rel:.0%}")
 
     def _verify(self, ep: _Episode, chosen: Subsection, a: int, b: int, right_kind: str,
-                ref: float | None, reason: str) -> tuple[Subsection | None, str]:
+                ref: float | None, reason: str, step_on_seen: bool = False
+                ) -> tuple[Subsection | None, str]:
         """Last checks of the interval to be published; ``None`` when it may hold another cow.
 
         Every rule before this one picks a stretch from transients the detector saw; a
@@ -963,7 +973,11 @@ class Segmenter:
           mid-platform, so the next cow was already on the platform for a good part of her
           own step-on-to-read time before her read.  This cow's step-on-to-read time
           (known when her step-on was seen) measures it: the interval must end at least
-          ``next_read_margin_rel`` of it before the next read.
+          ``next_read_margin_rel`` of it before the next read, or, when the next cow's
+          step-on was not seen (nothing marks the right end), ``unseen_step_on_margin_rel``
+          of it: in a crowd the next cow walks at about this cow's pace, so she was on for
+          about as long before her read as this cow was before hers (a fast leader's "2"
+          can last less than ``min_alone_s`` and be followed by an unseen "2+1").
         - *One plateau.*  The two halves of the interval must weigh alike: a level change
           inside it (a stage boundary the detector merged) moves one half by a pair of
           legs, more than ``plateau_split_rel`` of the level.
@@ -972,10 +986,11 @@ class Segmenter:
         s, e = chosen.core_start, chosen.core_end
         own = ep.sec_read
         if right_kind == "tag" and own is not None and own > ep.sec_cut:
-            margin = int(p.next_read_margin_rel * (own - ep.sec_cut))
+            rel = p.next_read_margin_rel if step_on_seen else p.unseen_step_on_margin_rel
+            margin = int(rel * (own - ep.sec_cut))
             if e > b - margin:
                 return None, (reason + f"; but it ends {(b - e) / p.rate_hz:.2f} s before the "
-                              f"next cow's read, less than {p.next_read_margin_rel:g} x her own "
+                              f"next cow's read, less than {rel:g} x her own "
                               f"step-on-to-read time ({(own - ep.sec_cut) / p.rate_hz:.2f} s): "
                               "the next cow may be on, not weighed")
         f = np.array(self._f[s - self._base : e - self._base]) - ep.zero_kg

@@ -608,3 +608,20 @@ def test_pieces_are_judged_unmerged_when_the_merged_stretch_does_not_weigh_like_
     tol = 1.0 / s.rate_hz
     assert any(lo - tol <= a and b <= hi + tol for lo, hi in cow.alone_full_s), (a, b)
     assert abs(c.samples_kg.mean() - cow.weight_kg) < 0.015 * cow.weight_kg
+
+
+def test_unseen_step_on_of_the_next_cow_is_bounded_by_her_read_at_the_same_pace():
+    # Development session 2042 (alt physics), cow 3: a fast leader (0.96 m/s) alone for
+    # only 0.49 s; the next cow's step-on hides in the gait swings, so the stretch kept
+    # after her hind-on ran 0.46 s into the next stage (-4.7 %). In a crowd the next cow
+    # walks at about her pace: she was on for about this cow's own step-on-to-read time
+    # before her read, and the stretch must end before that.
+    from services.acquire.simulator import SimParams
+    from services.evaluation import ALT_PHYSICS
+
+    s, out = _sim_crossings(2042, 2, 4, SimParams(**ALT_PHYSICS))
+    cow = s.cows[3]
+    assert max(b - a for a, b in cow.alone_full_s) < 0.6  # the situation
+    (c,) = [c for c in out if c.tag == cow.tag]
+    assert c.status == "unweighable" or abs(
+        c.samples_kg.mean() - cow.weight_kg) < 0.015 * cow.weight_kg, c.reason
