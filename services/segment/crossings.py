@@ -824,7 +824,7 @@ class Segmenter:
             # where a cow whose read was missed may have stood alone before her
             mine = [self._clip_core(ep, sub, read_at + self._guard) for sub in mine]
         crowded = ep.n_reads >= 2
-        chosen, reason = self._choose(mine, ref, crowded)
+        chosen, reason = self._choose(mine, ref, crowded, follows=ep.sec_left == "tag")
         unseen_step_on = crowded and b_cut == b and hind_on is not None
         if chosen is None and unseen_step_on and ref is not None:
             chosen, reason = self._after_hind_on(ep, mine, hind_on, a if read_at is None else read_at,
@@ -1113,8 +1113,8 @@ class Segmenter:
             subs[n : n + 2] = [merged]
         return subs, raw_peaks, level
 
-    def _choose(self, mine: list[Subsection], ref: float | None, crowded: bool
-                ) -> tuple[Subsection | None, str]:
+    def _choose(self, mine: list[Subsection], ref: float | None, crowded: bool,
+                follows: bool = False) -> tuple[Subsection | None, str]:
         p = self.params
         verdicts = [(s, *self.cost.judge(s, ref)) for s in mine]
         ok = [s for s, good, _ in verdicts if good]
@@ -1129,7 +1129,7 @@ class Segmenter:
                 return None, (f"no subsection >= {p.min_alone_s} s matches reference "
                               f"{ref:.0f} kg{tail}")
             return None, f"no subsection >= {p.min_alone_s} s between two transients"
-        if len(ok) >= 2 and self._overlap_between(mine, ok):
+        if len(ok) >= 2 and self._overlap_between(mine, ok, follows):
             return None, (f"{len(ok)} plateaus >= {p.min_alone_s} s ("
                           + ", ".join(f"{s.mean_kg:.0f}" for s in ok)
                           + " kg) separated by two cows on the platform: the section holds two "
@@ -1186,16 +1186,23 @@ class Segmenter:
         return False
 
     @staticmethod
-    def _overlap_between(mine: list[Subsection], ok: list[Subsection]) -> bool:
-        """True if some subsection between two candidates carries more than either one.
+    def _overlap_between(mine: list[Subsection], ok: list[Subsection], follows: bool) -> bool:
+        """True if two candidates are separated by a whole change of cow.
 
         A load above 1.25 x both plateaus between them ("2+1" / "1+2") means a second cow
-        came on between the two plateaus, so they belong to different cows.
+        came on between the two plateaus: they belong to different cows (a missed read).
+        Except, when she stepped on behind another cow (``follows``: the section starts at
+        her read, not on an empty platform), if the heavier load is the only stage between
+        them: one leg-pair change each way, her hind pair on and the previous cow's hind
+        pair off, is the crowd's "1+1" - "1+2" - "2" (§5.2), where the rightmost is hers.
+        One cow's "2" giving way to another's takes the leaving cow's two pairs off and the
+        coming cow's two pairs on, so two or more stages lie between.
         """
         pos = [mine.index(s) for s in ok]
         for a, b in zip(pos, pos[1:], strict=False):
             top = 1.25 * max(mine[a].mean_kg, mine[b].mean_kg)
-            if any(mine[n].mean_kg > top for n in range(a + 1, b)):
+            if (not follows or b - a - 1 >= 2) and any(mine[n].mean_kg > top
+                                                     for n in range(a + 1, b)):
                 return True
         return False
 

@@ -625,3 +625,18 @@ def test_unseen_step_on_of_the_next_cow_is_bounded_by_her_read_at_the_same_pace(
     (c,) = [c for c in out if c.tag == cow.tag]
     assert c.status == "unweighable" or abs(
         c.samples_kg.mean() - cow.weight_kg) < 0.015 * cow.weight_kg, c.reason
+
+
+def test_crowd_overlap_one_stage_before_her_alone_stage_is_not_a_missed_read():
+    # Development session 2011, cow 5 (slow, behind cow 4): "1+1" (cow 4's hind pair and
+    # her front pair) weighs like her, then "1+2" (her hind pair on), then her "2" (cow 4's
+    # hind pair off). The heavy stage between the two plateaus is one leg-pair change each
+    # way, not a change of cow, so this is no missed read: §5.2's rightmost plateau is hers.
+    s, out = _sim_crossings(2011, 2, 1)
+    cow = s.cows[5]
+    (c,) = [c for c in out if c.tag == cow.tag]
+    assert c.status in ("ok", "long"), c.reason
+    a, b = (c.t_start_ns - s.t0_ns) / 1e9, (c.t_end_ns - s.t0_ns) / 1e9
+    tol = 1.0 / s.rate_hz
+    assert any(lo - tol <= a and b <= hi + tol for lo, hi in cow.alone_full_s), (a, b)
+    assert abs(c.samples_kg.mean() - cow.weight_kg) < 0.015 * cow.weight_kg
