@@ -51,7 +51,7 @@ def parse_seeds(text: str) -> list[int]:
 
 def _why(reason: str) -> str:
     """The refusing rule of an unweighable crossing, from its reason text."""
-    for key in ("not one plateau", "runs past the next cow's read", "next cow's read",
+    for key in ("not one plateau", "before the transient that bounds it", "runs past the next cow's read", "next cow's read",
                 "two full-weight plateaus", "separated by two cows", "no reference",
                 "step-on was not seen", "pair of legs", "no subsection", "no tag"):
         if key in reason:

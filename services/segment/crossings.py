@@ -861,6 +861,15 @@ class Segmenter:
                 chosen, reason = None, (reason + "; but it runs past the next cow's read "
                                         "with no transient between: its right end is not "
                                         "the end of her alone stage, not weighed")
+            elif chosen.end - chosen.core_end > self.cost.min_len:
+                # the rule trusts the right end because a transient makes it, but the core
+                # stops well before that transient: what lies between is not a leg-by-leg
+                # transition (those last less than min_alone_s) but a stage at another
+                # level that no transient marked, so the core's end is not her "2"'s end
+                chosen, reason = None, (reason + f"; but its plateau ends "
+                                        f"{(chosen.end - chosen.core_end) / self.params.rate_hz:.2f} s "
+                                        "before the transient that bounds it (> min_alone_s): "
+                                        "a stage no transient marked, not weighed")
             elif first > chosen.core_start:
                 chosen = self._clip_core(ep, chosen, first)
                 reason += "; crowded: only the rightmost min_alone_s-long stretch kept"

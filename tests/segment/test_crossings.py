@@ -640,3 +640,33 @@ def test_crowd_overlap_one_stage_before_her_alone_stage_is_not_a_missed_read():
     tol = 1.0 / s.rate_hz
     assert any(lo - tol <= a and b <= hi + tol for lo, hi in cow.alone_full_s), (a, b)
     assert abs(c.samples_kg.mean() - cow.weight_kg) < 0.015 * cow.weight_kg
+
+
+def test_plateau_ending_long_before_its_transient_is_not_trusted_at_its_right_end():
+    # Gradual leg-pair changes that cancel: A's front pair leaves as B's comes on, A's
+    # hind pair leaves as B's comes on, so no transient separates A's "2" (730 kg), the
+    # "1+1" (661 kg, within 10 % of B's 615 kg reference) and B's short "2" (606 kg). The
+    # one subsection's core is the "1+1"; the crowd rule trusts its right end and kept the
+    # end of the hind-pair exchange for B (+3 %). A core that stops more than min_alone_s
+    # before the transient bounding it leaves a stage unmarked there: not weighed.
+    rate = 100.0
+    t = np.arange(int(30 * rate)) / rate
+
+    def pair(t0, t1, kg):  # a pair of legs loading (kg > 0) or unloading (< 0) gradually
+        return kg * np.clip((t - t0) / (t1 - t0), 0, 1)
+
+    wa, wb = 730.0, 606.0
+    f = (pair(2, 3, 0.55 * wa) + pair(6, 7, 0.45 * wa)
+         + pair(10, 11.5, -0.55 * wa) + pair(10, 11.5, 0.55 * wb)
+         + pair(18, 19.5, -0.45 * wa) + pair(18, 19.5, 0.45 * wb)
+         + pair(21, 22, -0.55 * wb) + pair(24, 25, -0.45 * wb))
+    rng = np.random.default_rng(37)
+    f = f * (1 + 0.02 * np.sin(2 * np.pi * 1.2 * t)) + rng.normal(0, 1.0, t.size)
+    refs = {"A": 730.0, "B": 615.0}
+    seg = Segmenter(SegmenterParams(rate_hz=rate), refs.get)
+    out = seg.add_tag(T0 + 3 * 10**9, "A") + seg.add_tag(T0 + 11 * 10**9, "B")
+    out += seg.add_samples(T0 + np.round(t * 1e9).astype(np.int64), f) + seg.flush()
+    (b,) = [c for c in out if c.tag == "B"]
+    assert b.status == "unweighable" or abs(b.samples_kg.mean() - wb) < 0.01 * wb, b.reason
+    if b.status == "unweighable":
+        assert "before the transient that bounds it" in b.reason
