@@ -50,6 +50,7 @@ class _Row:
     fast: bool
     weighable: bool
     never_alone: bool
+    read: bool = True  # the reader reported her tag at least once during the pass
     estimates: dict[str, float | None] = field(default_factory=dict)
 
 
@@ -93,7 +94,7 @@ def run_protocol(seed: int, methods: Sequence[str], settings: Settings, params: 
             for cow in sess.cows:
                 row = _Row(g + 1, cow.tag, cow.weight_kg, cow.sequence is not None or cow.kind == "crowded",
                            cow.speed_m_s >= FAST_M_S, _weighable(cow, settings.segment.min_alone_s),
-                           not cow.alone_full_s)
+                           not cow.alone_full_s, bool(cow.tag_read_times_s))
                 rows.append(row)
                 by_tag.setdefault(cow.tag, row)
             for c in _segment(sess, refs, settings):
@@ -135,6 +136,10 @@ def score(result: dict[str, object], method: str, groups: int) -> dict[str, obje
         "all": _mpe_ape(allerr),
         "splits": splits,
         "weighed_of_weighable": (sum(r.estimates.get(method) is not None for r in weighable), len(weighable)),
+        # the same over the weighable passes whose tag was read (a pass with no read cannot
+        # be given to a cow: segment never guesses the tag)
+        "weighed_of_weighable_read": (sum(r.estimates.get(method) is not None for r in weighable if r.read),
+                                      sum(r.read for r in weighable)),
         "weighed_of_short": (sum(r.estimates.get(method) is not None for r in rows
                                  if not r.weighable and not r.never_alone),
                              sum(not r.weighable and not r.never_alone for r in rows)),
@@ -156,6 +161,7 @@ def format_table(s: dict[str, object]) -> str:
         return f"{name:<9}" + "".join(f"{v:6.2f}" for v in vals) + f"{np.nanmean(vals):7.2f}"
 
     w, n = s["weighed_of_weighable"]
+    wr, nr = s["weighed_of_weighable_read"]
     sw, sn = s["weighed_of_short"]
     uw, un = s["weighed_of_never_alone"]
     sp = s["splits"]
@@ -163,7 +169,8 @@ def format_table(s: dict[str, object]) -> str:
     return "\n".join([
         f"method {s['method']}: MPE/APE all {s['all'][0]:.2f} / {s['all'][1]:.3f} %",
         head, line("MPE [%]", mpe), line("APE [%]", ape),
-        f"weighed {w}/{n} weighable passes ({100 * w / max(n, 1):.1f} %), "
+        f"weighed {w}/{n} weighable passes ({100 * w / max(n, 1):.1f} %; {wr}/{nr} = "
+        f"{100 * wr / max(nr, 1):.1f} % of those whose tag was read), "
         f"{sw}/{sn} passes alone for less than that, {uw}/{un} passes never alone got a weight "
         f"(must be 0), {s['untagged_weights']} weights without a tag",
         f"MPE/APE [%]: {split}",
