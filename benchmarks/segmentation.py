@@ -11,7 +11,8 @@ Prints, over the sessions of ``--seeds`` (keep >= 1000: seeds 0-99 are for devel
 - found: share of cows (that stepped fully on) with a crossing carrying their tag or, if
   their read was missed, an untagged crossing over their pass;
 - tag correct: share of weighed tagged crossings whose interval lies in the tagged cow's pass;
-- weighed: share of cows with a true alone interval >= min_alone_s that were weighed;
+- weighed: share of cows with a true alone interval >= min_alone_s that were weighed, and
+  the same over those whose tag was read (a pass with no read is never given a tag);
 - weight error: |mean of chosen samples - true weight| / true weight (median, p95), over
   crossings inside a true interval; and the same for every weighed tagged crossing against
   the tagged cow's weight, inside or not (what the estimate service would report).
@@ -138,8 +139,11 @@ def score(s, out, min_alone_s, m):
         elif max(hi - lo for lo, hi in cow.alone_full_s) >= min_alone_s:
             m["weighable"] += 1
             m["weighable_weighed"] += bool(weighed_me)
+            if cow.tag_read_times_s:
+                m["weighable_read"] += 1
+                m["weighable_read_weighed"] += bool(weighed_me)
             if mine and not weighed_me:
-                why = _why(mine[0].reason)
+                why = _why(mine[0].reason) if cow.tag_read_times_s else "tag not read"
                 m["why"][why] = m["why"].get(why, 0) + 1
 
 
@@ -169,7 +173,8 @@ def main() -> None:
     p = SegmenterParams(rate_hz=args.rate, **seg_kw)
     m = {k: 0 for k in ("weighed_crossings", "inside_any", "inside_own", "tagged_weighed",
                         "untagged_weighed", "tag_correct", "cows", "found", "unweighable_true",
-                        "unweighable_flagged", "weighable", "weighable_weighed")}
+                        "unweighable_flagged", "weighable", "weighable_weighed",
+                        "weighable_read", "weighable_read_weighed")}
     m.update(start_err_ms=[], end_err_ms=[], weight_err=[], tagged_err=[], why={})
     seeds = parse_seeds(args.seeds)
     tic = time.perf_counter()
@@ -200,6 +205,7 @@ def main() -> None:
     print(f"unweighable flagged       : {share('unweighable_flagged', 'unweighable_true')}")
     print(f"found at all              : {share('found', 'cows')}")
     print(f"weighable (>= min_alone) weighed: {share('weighable_weighed', 'weighable')}")
+    print(f"  of those whose tag was read : {share('weighable_read_weighed', 'weighable_read')}")
     print(f"weight error of chosen part: {q('weight_err', (50, 95), scale=100, unit=' %')}")
     te = np.asarray(m["tagged_err"])
     print(f"weight error, every weighed tagged crossing vs that cow: "
