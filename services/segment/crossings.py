@@ -34,13 +34,23 @@ cow's reference weight.  Of the acceptable subsections the rightmost is chosen (
 last sample within ``plateau_tol_rel`` of the subsection's median (the leg-by-leg transition
 that a detector maximum only marks the middle of is left out), minus ``edge_guard_s`` at each
 end, and never before the cow's own read (her hind legs are not on when her ear passes the
-mid-platform antenna).  Additions to the thesis, because walking cows make gait swings as
-large as the leg steps and overlap stages ("1+1", "1+2") can weigh like the cow:
+mid-platform antenna) -- in every section, the first of an episode too, where a cow whose
+read was missed may have stood alone before her.  Additions to the thesis, because walking
+cows make gait swings as large as the leg steps and overlap stages ("1+1", "1+2") can weigh
+like the cow:
 
-- crowded sections keep only the rightmost ``min_alone_s - 2 * edge_guard_s`` of the core;
-- two acceptable plateaus with a two-cow load between them mean a missed read: not weighed;
-  so do, under one read, two full-weight plateaus with a one-pair stage between them (a lone
-  cow walks "1" - "2" - "1");
+- crowded sections keep only the rightmost ``min_alone_s - 2 * edge_guard_s`` of the core,
+  and not when that core stops more than ``min_alone_s`` before the transient bounding it
+  (what lies between is a stage no transient marked, not a leg-by-leg transition);
+- when no subsection matches the reference, the pieces between transients are judged
+  unmerged (§5.2's merge of neighbours that weigh alike can join her "2" with a "1+1" into a
+  stretch that weighs like neither); such a piece is kept only if its load stays within
+  ``plateau_tol_rel`` of its median throughout;
+- two acceptable plateaus with a two-cow load between them mean a missed read: not weighed,
+  except behind another cow when that load is the only stage between them (her hind pair on,
+  the previous cow's hind pair off: "1+1" - "1+2" - "2", §5.2; a change of cow takes two
+  pairs off and two on); so do, under one read, two full-weight plateaus with a one-pair
+  stage between them (a lone cow walks "1" - "2" - "1");
 - no reference weight: a lone pass takes its highest long plateau; a crowded one is not
   weighed ("unweighable", with the reason) rather than guessed;
 - no acceptable subsection: "unweighable", empty samples, the reason names the closest one;
@@ -50,7 +60,9 @@ large as the leg steps and overlap stages ("1+1", "1+2") can weigh like the cow:
   e.g. a slow cow's gradual step-off merging "2" with "1" and "1+1"): the two halves of the
   published interval weigh within ``plateau_split_rel`` of the level (one plateau), and it
   ends at least ``next_read_margin_rel`` of her own step-on-to-read time before the next
-  cow's read (the next cow is on well before her ear reaches the antenna); otherwise
+  cow's read (the next cow is on well before her ear reaches the antenna), or, when the next
+  cow's step-on was not seen, ``unseen_step_on_margin_rel`` of it (1: in a crowd the next
+  cow walks at her pace, so she was on that long before her read); otherwise
   "unweighable" with the reason.
 
 Everything depends only on sample values, sample timestamps and tag timestamps: the decision
