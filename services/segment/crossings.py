@@ -35,13 +35,23 @@ cow's reference weight.  Of the acceptable subsections the rightmost is chosen (
 last sample within ``plateau_tol_rel`` of the subsection's median (the leg-by-leg transition
 that a detector maximum only marks the middle of is left out), minus ``edge_guard_s`` at each
 end, and never before the cow's own read (her hind legs are not on when her ear passes the
-mid-platform antenna).  Additions to the thesis, because walking cows make gait swings as
-large as the leg steps and overlap stages ("1+1", "1+2") can weigh like the cow:
+mid-platform antenna) -- in every section, the first of an episode too, where a cow whose
+read was missed may have stood alone before her.  Additions to the thesis, because walking
+cows make gait swings as large as the leg steps and overlap stages ("1+1", "1+2") can weigh
+like the cow:
 
-- crowded sections keep only the rightmost ``min_alone_s - 2 * edge_guard_s`` of the core;
-- two acceptable plateaus with a two-cow load between them mean a missed read: not weighed;
-  so do, under one read, two full-weight plateaus with a one-pair stage between them (a lone
-  cow walks "1" - "2" - "1");
+- crowded sections keep only the rightmost ``min_alone_s - 2 * edge_guard_s`` of the core,
+  and not when that core stops more than ``min_alone_s`` before the transient bounding it
+  (what lies between is a stage no transient marked, not a leg-by-leg transition);
+- when no subsection matches the reference, the pieces between transients are judged
+  unmerged (§5.2's merge of neighbours that weigh alike can join her "2" with a "1+1" into a
+  stretch that weighs like neither); such a piece is kept only if its load stays within
+  ``plateau_tol_rel`` of its median throughout;
+- two acceptable plateaus with a two-cow load between them mean a missed read: not weighed,
+  except behind another cow when that load is the only stage between them (her hind pair on,
+  the previous cow's hind pair off: "1+1" - "1+2" - "2", §5.2; a change of cow takes two
+  pairs off and two on); so do, under one read, two full-weight plateaus with a one-pair
+  stage between them (a lone cow walks "1" - "2" - "1");
 - no reference weight: a lone pass takes its highest long plateau; a crowded one is not
   weighed ("unweighable", with the reason) rather than guessed;
 - no acceptable subsection: "unweighable", empty samples, the reason names the closest one;
@@ -51,7 +61,9 @@ large as the leg steps and overlap stages ("1+1", "1+2") can weigh like the cow:
   e.g. a slow cow's gradual step-off merging "2" with "1" and "1+1"): the two halves of the
   published interval weigh within ``plateau_split_rel`` of the level (one plateau), and it
   ends at least ``next_read_margin_rel`` of her own step-on-to-read time before the next
-  cow's read (the next cow is on well before her ear reaches the antenna); otherwise
+  cow's read (the next cow is on well before her ear reaches the antenna), or, when the next
+  cow's step-on was not seen, ``unseen_step_on_margin_rel`` of it (1: in a crowd the next
+  cow walks at her pace, so she was on that long before her read); otherwise
   "unweighable" with the reason.
 
 Everything depends only on sample values, sample timestamps and tag timestamps: the decision
@@ -140,6 +152,10 @@ class SegmenterParams:
     next_read_margin_rel : float
         A chosen interval must end this fraction of the cow's own step-on-to-read time
         before the next cow's read (the next cow is on by then), in [0, 1].
+    unseen_step_on_margin_rel : float
+        The same margin when the next cow's step-on was not seen (the stretch's right end is
+        then not marked by it), in [0, 1]: 1 = in a crowd the next cow walks at this cow's
+        pace, so she was on for this cow's whole step-on-to-read time before her read.
     plateau_split_rel : float
         The two halves of a chosen interval must have means within this fraction of the
         level (reference weight, else the interval mean), in (0, 1].
@@ -174,6 +190,7 @@ class SegmenterParams:
     trace_max_s: float = 600.0
     search: str = "dft"
     next_read_margin_rel: float = 0.5
+    unseen_step_on_margin_rel: float = 1.0
     plateau_split_rel: float = 0.05
     slow_detector_s: float | None = None
 
@@ -218,6 +235,9 @@ class SegmenterParams:
         if not 0 <= self.next_read_margin_rel <= 1:
             raise ValueError(
                 f"next_read_margin_rel must be in [0, 1], got {self.next_read_margin_rel!r}")
+        if not 0 <= self.unseen_step_on_margin_rel <= 1:
+            raise ValueError("unseen_step_on_margin_rel must be in [0, 1], got "
+                             f"{self.unseen_step_on_margin_rel!r}")
         if not 0 < self.plateau_split_rel <= 1:
             raise ValueError(
                 f"plateau_split_rel must be in (0, 1], got {self.plateau_split_rel!r}")
@@ -847,23 +867,26 @@ class Segmenter:
             self._view()
 
     # ---------------------------------------------------------- analysis
-    def _close(self, ep: _Episode, b: int, right_kind: str) -> tuple[Crossing, int]:
+    def _decide(self, ep: _Episode, b: int, right_kind: str, ref: float | None,
+                read_at: int | None, merge: bool) -> tuple:
+        """The choice of ``_close`` (no side effects).
+
+        ``merge=False`` keeps the pieces between transients apart (see ``_subsections``).
+        Returns ``(chosen, reason, mine, crowded, b_cut, plateau_s, peaks)``.
+        """
         a = ep.sec_start
         lo = max(ep.start, min(a, ep.sec_cut) - self._pad)
         hi = min(ep.end if ep.end is not None else self._n, b + self._pad, self._n)
         lo_kind = ep.left if lo == ep.start else "clip"
         hi_kind = (ep.right or "clip") if ep.end is not None and hi == ep.end else "clip"
         forced = [ep.sec_cut] if lo < ep.sec_cut < hi and ep.sec_cut != ep.start else []
-        subs, peaks, level = self._subsections(ep, lo, hi, lo_kind, hi_kind, forced)
+        subs, peaks, level = self._subsections(ep, lo, hi, lo_kind, hi_kind, forced, merge)
         # The next cow's tag is read some time after she stepped on (the antenna sits
         # mid-platform, the tag is on her ear), so the read is not where this cow's stretch
         # ends: that is the next cow's step-on, the last transient before the read across
         # which the load rises by a pair of legs (gait swings, averaged over a detector
         # window, rise far less; the departing cow's legs only make it fall).  Cutting
         # there keeps the "1+1" stage, which can weigh like this cow, out of her section.
-        ref = self.reference_weight(ep.sec_tag) if ep.sec_tag is not None else None
-        if ref is not None and not (math.isfinite(ref) and ref > 0):
-            ref = None
         b_cut = b
         hind_on: int | None = None  # the last rise before the read that was her own hind-on
         if right_kind == "tag":
@@ -876,9 +899,9 @@ class Segmenter:
                     continue
                 before = [sub for sub in subs
                           if ep.sec_cut <= (sub.start + sub.end) // 2 and sub.end <= k]
-                if ep.sec_left == "tag":
+                if read_at is not None:
                     # judged as the choice will judge them: not alone before her own read
-                    before = [self._clip_core(ep, sub, a + self._guard) for sub in before]
+                    before = [self._clip_core(ep, sub, read_at + self._guard) for sub in before]
                 if any(self.cost.judge(sub, ref)[0] for sub in before):
                     b_cut = k
                     break
@@ -886,21 +909,21 @@ class Segmenter:
                     hind_on = k
         if b_cut != b:
             # the two step-ons bound this cow's stretch: no subsection may straddle them
-            subs, _, _ = self._subsections(ep, lo, hi, lo_kind, hi_kind, [*forced, b_cut])
+            subs, _, _ = self._subsections(ep, lo, hi, lo_kind, hi_kind, [*forced, b_cut],
+                                           merge)
         mine = [s for s in subs if ep.sec_cut <= (s.start + s.end) // 2 < b_cut]
-        if ep.sec_left == "tag":
+        if read_at is not None:
             # the antenna is near mid-platform and the hind hooves are a body length behind
             # the ear: when her tag is read her hind legs are not on yet, so she cannot be
-            # alone with four legs before the read
-            mine = [self._clip_core(ep, sub, a + self._guard) for sub in mine]
+            # alone with four legs before the read -- in the first section of an episode too,
+            # where a cow whose read was missed may have stood alone before her
+            mine = [self._clip_core(ep, sub, read_at + self._guard) for sub in mine]
         crowded = ep.n_reads >= 2
-        for pk in peaks:
-            if a <= pk < b:
-                self._transients.append(self._time(pk))
-        chosen, reason = self._choose(mine, ref, crowded)
+        chosen, reason = self._choose(mine, ref, crowded, follows=ep.sec_left == "tag")
         unseen_step_on = crowded and b_cut == b and hind_on is not None
         if chosen is None and unseen_step_on and ref is not None:
-            chosen, reason = self._after_hind_on(ep, mine, hind_on, a, b, ref, reason)
+            chosen, reason = self._after_hind_on(ep, mine, hind_on, a if read_at is None else read_at,
+                                                 b, ref, reason)
         # "long" is about how long she stood alone, before a crowd trims what is kept
         plateau_s = (chosen.core_end - chosen.core_start) / self.params.rate_hz if chosen else 0.0
         leader = ep.sec_cut == ep.start and ep.left == "empty"
@@ -933,11 +956,47 @@ class Segmenter:
                 chosen, reason = None, (reason + "; but it runs past the next cow's read "
                                         "with no transient between: its right end is not "
                                         "the end of her alone stage, not weighed")
+            elif chosen.end - chosen.core_end > self.cost.min_len:
+                # the rule trusts the right end because a transient makes it, but the core
+                # stops well before that transient: what lies between is not a leg-by-leg
+                # transition (those last less than min_alone_s) but a stage at another
+                # level that no transient marked, so the core's end is not her "2"'s end
+                chosen, reason = None, (reason + f"; but its plateau ends "
+                                        f"{(chosen.end - chosen.core_end) / self.params.rate_hz:.2f} s "
+                                        "before the transient that bounds it (> min_alone_s): "
+                                        "a stage no transient marked, not weighed")
             elif first > chosen.core_start:
                 chosen = self._clip_core(ep, chosen, first)
                 reason += "; crowded: only the rightmost min_alone_s-long stretch kept"
         if chosen is not None:
-            chosen, reason = self._verify(ep, chosen, a, b, right_kind, ref, reason)
+            chosen, reason = self._verify(ep, chosen, a, b, right_kind, ref, reason,
+                                          step_on_seen=b_cut != b)
+        return chosen, reason, mine, crowded, b_cut, plateau_s, peaks
+
+    def _close(self, ep: _Episode, b: int, right_kind: str) -> tuple[Crossing, int]:
+        a = ep.sec_start
+        ref = self.reference_weight(ep.sec_tag) if ep.sec_tag is not None else None
+        if ref is not None and not (math.isfinite(ref) and ref > 0):
+            ref = None
+        # her own (first) read: she is not alone with four legs before it
+        read_at = ep.sec_read if ep.sec_tag is not None else None
+        d = self._decide(ep, b, right_kind, ref, read_at, merge=True)
+        chosen, reason = d[0], d[1]
+        if (chosen is None and ref is not None and self.params.merge_rel > 0
+                and reason.startswith("no subsection")):
+            # §5.2 merges neighbours that weigh alike (a transition point that does not
+            # exist); when the merged stretches do not weigh like her but one of the pieces
+            # between two transients does, those transients were real (the "1+1" stage of a
+            # crowd can weigh within merge_rel of her "2"): judge the unmerged pieces; a
+            # piece found so is only trusted if the whole published stretch stays within
+            # plateau_tol_rel of its median (no leg step, up or down, at either end)
+            d2 = self._decide(ep, b, right_kind, ref, read_at, merge=False)
+            if d2[0] is not None and self._flat(ep, d2[0]):
+                d = (d2[0], "unmerged: " + d2[1], *d2[2:])
+        chosen, reason, mine, crowded, b_cut, plateau_s, peaks = d
+        for pk in peaks:
+            if a <= pk < b:
+                self._transients.append(self._time(pk))
         level = ref if ref is not None else (chosen.mean_kg if chosen is not None else None)
         if level is None and mine:
             level = max(s.mean_kg for s in mine)
@@ -1006,7 +1065,8 @@ class Segmenter:
                        f"{p.weight_tol_rel:.0%}")
 
     def _verify(self, ep: _Episode, chosen: Subsection, a: int, b: int, right_kind: str,
-                ref: float | None, reason: str) -> tuple[Subsection | None, str]:
+                ref: float | None, reason: str, step_on_seen: bool = False
+                ) -> tuple[Subsection | None, str]:
         """Last checks of the interval to be published; ``None`` when it may hold another cow.
 
         Every rule before this one picks a stretch from transients the detector saw; a
@@ -1017,7 +1077,11 @@ class Segmenter:
           mid-platform, so the next cow was already on the platform for a good part of her
           own step-on-to-read time before her read.  This cow's step-on-to-read time
           (known when her step-on was seen) measures it: the interval must end at least
-          ``next_read_margin_rel`` of it before the next read.
+          ``next_read_margin_rel`` of it before the next read, or, when the next cow's
+          step-on was not seen (nothing marks the right end), ``unseen_step_on_margin_rel``
+          of it: in a crowd the next cow walks at about this cow's pace, so she was on for
+          about as long before her read as this cow was before hers (a fast leader's "2"
+          can last less than ``min_alone_s`` and be followed by an unseen "2+1").
         - *One plateau.*  The two halves of the interval must weigh alike: a level change
           inside it (a stage boundary the detector merged) moves one half by a pair of
           legs, more than ``plateau_split_rel`` of the level.
@@ -1026,10 +1090,11 @@ class Segmenter:
         s, e = chosen.core_start, chosen.core_end
         own = ep.sec_read
         if right_kind == "tag" and own is not None and own > ep.sec_cut:
-            margin = int(p.next_read_margin_rel * (own - ep.sec_cut))
+            rel = p.next_read_margin_rel if step_on_seen else p.unseen_step_on_margin_rel
+            margin = int(rel * (own - ep.sec_cut))
             if e > b - margin:
                 return None, (reason + f"; but it ends {(b - e) / p.rate_hz:.2f} s before the "
-                              f"next cow's read, less than {p.next_read_margin_rel:g} x her own "
+                              f"next cow's read, less than {rel:g} x her own "
                               f"step-on-to-read time ({(own - ep.sec_cut) / p.rate_hz:.2f} s): "
                               "the next cow may be on, not weighed")
         f = np.array(self._f[s - self._base : e - self._base]) - ep.zero_kg
@@ -1042,6 +1107,18 @@ class Segmenter:
                           f"{h1.mean():.0f} kg (> {p.plateau_split_rel:.0%} apart): not one "
                           "plateau, not weighed")
         return chosen, reason
+
+    def _flat(self, ep: _Episode, sub: Subsection) -> bool:
+        """True if the filtered load on ``sub``'s core never leaves ``plateau_tol_rel`` of its median.
+
+        One stage throughout: no pair of legs stepping on or off at either end.
+        """
+        f = np.array(self._f[sub.core_start - self._base : sub.core_end - self._base])
+        f = f[np.isfinite(f)] - ep.zero_kg
+        if not f.size:
+            return False
+        med = float(np.median(f))
+        return bool(np.all(np.abs(f - med) <= self.params.plateau_tol_rel * abs(med)))
 
     def _clip_core(self, ep: _Episode, sub: Subsection, first: int) -> Subsection:
         """``sub`` with its core starting no earlier than ``first`` (mean and std redone)."""
@@ -1073,7 +1150,8 @@ class Segmenter:
         return float(after.mean() - before.mean())
 
     def _subsections(self, ep: _Episode, lo: int, hi: int, lo_kind: str, hi_kind: str,
-                     forced: list[int]) -> tuple[list[Subsection], list[int], float]:
+                     forced: list[int], merge: bool = True
+                     ) -> tuple[list[Subsection], list[int], float]:
         p = self.params
         f = np.array(self._f[lo - self._base : hi - self._base]) - ep.zero_kg
         d = np.array(self._d[lo - self._base : hi - self._base])
@@ -1128,7 +1206,7 @@ class Segmenter:
 
         subs = [make(bounds[n], bounds[n + 1]) for n in range(len(bounds) - 1)]
         # §5.2: where a transition point does not exist, neighbours weigh alike: merge them
-        while len(subs) > 1 and p.merge_rel > 0:
+        while merge and len(subs) > 1 and p.merge_rel > 0:
             diffs = [abs(subs[n].mean_kg - subs[n + 1].mean_kg) for n in range(len(subs) - 1)]
             diffs = [dd if math.isfinite(dd) and subs[n].right != "cut" else math.inf
                      for n, dd in enumerate(diffs)]
@@ -1139,8 +1217,8 @@ class Segmenter:
             subs[n : n + 2] = [merged]
         return subs, raw_peaks, level
 
-    def _choose(self, mine: list[Subsection], ref: float | None, crowded: bool
-                ) -> tuple[Subsection | None, str]:
+    def _choose(self, mine: list[Subsection], ref: float | None, crowded: bool,
+                follows: bool = False) -> tuple[Subsection | None, str]:
         p = self.params
         verdicts = [(s, *self.cost.judge(s, ref)) for s in mine]
         ok = [s for s, good, _ in verdicts if good]
@@ -1155,7 +1233,7 @@ class Segmenter:
                 return None, (f"no subsection >= {p.min_alone_s} s matches reference "
                               f"{ref:.0f} kg{tail}")
             return None, f"no subsection >= {p.min_alone_s} s between two transients"
-        if len(ok) >= 2 and self._overlap_between(mine, ok):
+        if len(ok) >= 2 and self._overlap_between(mine, ok, follows):
             return None, (f"{len(ok)} plateaus >= {p.min_alone_s} s ("
                           + ", ".join(f"{s.mean_kg:.0f}" for s in ok)
                           + " kg) separated by two cows on the platform: the section holds two "
@@ -1212,16 +1290,23 @@ class Segmenter:
         return False
 
     @staticmethod
-    def _overlap_between(mine: list[Subsection], ok: list[Subsection]) -> bool:
-        """True if some subsection between two candidates carries more than either one.
+    def _overlap_between(mine: list[Subsection], ok: list[Subsection], follows: bool) -> bool:
+        """True if two candidates are separated by a whole change of cow.
 
         A load above 1.25 x both plateaus between them ("2+1" / "1+2") means a second cow
-        came on between the two plateaus, so they belong to different cows.
+        came on between the two plateaus: they belong to different cows (a missed read).
+        Except, when she stepped on behind another cow (``follows``: the section starts at
+        her read, not on an empty platform), if the heavier load is the only stage between
+        them: one leg-pair change each way, her hind pair on and the previous cow's hind
+        pair off, is the crowd's "1+1" - "1+2" - "2" (§5.2), where the rightmost is hers.
+        One cow's "2" giving way to another's takes the leaving cow's two pairs off and the
+        coming cow's two pairs on, so two or more stages lie between.
         """
         pos = [mine.index(s) for s in ok]
         for a, b in zip(pos, pos[1:], strict=False):
             top = 1.25 * max(mine[a].mean_kg, mine[b].mean_kg)
-            if any(mine[n].mean_kg > top for n in range(a + 1, b)):
+            if (not follows or b - a - 1 >= 2) and any(mine[n].mean_kg > top
+                                                     for n in range(a + 1, b)):
                 return True
         return False
 

@@ -557,3 +557,116 @@ def test_missed_read_of_the_next_cow_does_not_give_her_plateau_to_the_first():
     out, _ = run(sc)
     assert [c.status for c in out] == ["ok", "ok"], [c.reason for c in out]
     assert all(inside(c, sc.alone(i)) for i, c in enumerate(out))
+
+
+
+def _sim_crossings(seed, herd_seed, group, params=None):
+    """A seeded simulator session of six cows of a herd (the walkweigh evaluate layout),
+    segmented with the true weights as references."""
+    from services.acquire.simulator import SimParams, make_herd, simulate_session
+
+    herd = make_herd(herd_seed, 54)[6 * group : 6 * group + 6]
+    s = simulate_session(seed, n_cows=6, params=params or SimParams(), herd=herd)
+    refs = dict(herd)
+    seg = Segmenter(SegmenterParams(rate_hz=s.rate_hz), refs.get)
+    out = []
+    for t, tag in sorted((s.t0_ns + int(round(x * 1e9)), tag)
+                         for x, tag in zip(s.tag_t_s, s.tag_ids, strict=True)):
+        out += seg.add_tag(t, tag)
+    out += seg.add_samples(s.t_ns, s.force_kg)
+    return s, out + seg.flush()
+
+
+def test_missed_read_of_the_first_cow_does_not_give_her_plateau_to_the_next():
+    # Development session 3042: cow 3's read is missed, so cow 4's read is the first of the
+    # episode and her section starts where cow 3 stepped on; cow 3's long "2" (703 kg)
+    # lies within 10 % of cow 4's weight (768 kg) and was published as hers (-8.9 %).
+    # No cow stands alone with four legs before her own read (antenna mid-platform, hind
+    # hooves a body length behind the ear), in the first section of an episode too.
+    s, out = _sim_crossings(3042, 3, 4)
+    cow3, cow4 = s.cows[3], s.cows[4]
+    assert not cow3.tag_read_times_s and cow4.tag_read_times_s  # the situation
+    mine = [c for c in out if c.tag == cow4.tag]
+    assert len(mine) == 1
+    c = mine[0]
+    if c.status != "unweighable":
+        assert (c.t_start_ns - s.t0_ns) / 1e9 > cow4.tag_read_times_s[0]
+        assert abs(c.samples_kg.mean() - cow4.weight_kg) < 0.02 * cow4.weight_kg
+
+
+def test_pieces_are_judged_unmerged_when_the_merged_stretch_does_not_weigh_like_her():
+    # Development session 3070, cow 3 (628 kg, slow, alone 43.1-47.6 s): her "2" and the
+    # "1+1" stages around it weigh within merge_rel of each other, so §5.2's merge made one
+    # stretch that weighs unlike her and she was not weighed. Judged apart, her "2" is the
+    # piece between two transients that weighs like her; it is kept only if flat throughout.
+    s, out = _sim_crossings(3070, 3, 7)
+    cow = s.cows[3]
+    mine = [c for c in out if c.tag == cow.tag]
+    assert len(mine) == 1 and mine[0].status in ("ok", "long"), mine[0].reason
+    c = mine[0]
+    a, b = (c.t_start_ns - s.t0_ns) / 1e9, (c.t_end_ns - s.t0_ns) / 1e9
+    tol = 1.0 / s.rate_hz
+    assert any(lo - tol <= a and b <= hi + tol for lo, hi in cow.alone_full_s), (a, b)
+    assert abs(c.samples_kg.mean() - cow.weight_kg) < 0.015 * cow.weight_kg
+
+
+def test_unseen_step_on_of_the_next_cow_is_bounded_by_her_read_at_the_same_pace():
+    # Development session 2042 (alt physics), cow 3: a fast leader (0.96 m/s) alone for
+    # only 0.49 s; the next cow's step-on hides in the gait swings, so the stretch kept
+    # after her hind-on ran 0.46 s into the next stage (-4.7 %). In a crowd the next cow
+    # walks at about her pace: she was on for about this cow's own step-on-to-read time
+    # before her read, and the stretch must end before that.
+    from services.acquire.simulator import SimParams
+    from services.evaluation import ALT_PHYSICS
+
+    s, out = _sim_crossings(2042, 2, 4, SimParams(**ALT_PHYSICS))
+    cow = s.cows[3]
+    assert max(b - a for a, b in cow.alone_full_s) < 0.6  # the situation
+    (c,) = [c for c in out if c.tag == cow.tag]
+    assert c.status == "unweighable" or abs(
+        c.samples_kg.mean() - cow.weight_kg) < 0.015 * cow.weight_kg, c.reason
+
+
+def test_crowd_overlap_one_stage_before_her_alone_stage_is_not_a_missed_read():
+    # Development session 2011, cow 5 (slow, behind cow 4): "1+1" (cow 4's hind pair and
+    # her front pair) weighs like her, then "1+2" (her hind pair on), then her "2" (cow 4's
+    # hind pair off). The heavy stage between the two plateaus is one leg-pair change each
+    # way, not a change of cow, so this is no missed read: §5.2's rightmost plateau is hers.
+    s, out = _sim_crossings(2011, 2, 1)
+    cow = s.cows[5]
+    (c,) = [c for c in out if c.tag == cow.tag]
+    assert c.status in ("ok", "long"), c.reason
+    a, b = (c.t_start_ns - s.t0_ns) / 1e9, (c.t_end_ns - s.t0_ns) / 1e9
+    tol = 1.0 / s.rate_hz
+    assert any(lo - tol <= a and b <= hi + tol for lo, hi in cow.alone_full_s), (a, b)
+    assert abs(c.samples_kg.mean() - cow.weight_kg) < 0.015 * cow.weight_kg
+
+
+def test_plateau_ending_long_before_its_transient_is_not_trusted_at_its_right_end():
+    # Gradual leg-pair changes that cancel: A's front pair leaves as B's comes on, A's
+    # hind pair leaves as B's comes on, so no transient separates A's "2" (730 kg), the
+    # "1+1" (661 kg, within 10 % of B's 615 kg reference) and B's short "2" (606 kg). The
+    # one subsection's core is the "1+1"; the crowd rule trusts its right end and kept the
+    # end of the hind-pair exchange for B (+3 %). A core that stops more than min_alone_s
+    # before the transient bounding it leaves a stage unmarked there: not weighed.
+    rate = 100.0
+    t = np.arange(int(30 * rate)) / rate
+
+    def pair(t0, t1, kg):  # a pair of legs loading (kg > 0) or unloading (< 0) gradually
+        return kg * np.clip((t - t0) / (t1 - t0), 0, 1)
+
+    wa, wb = 730.0, 606.0
+    f = (pair(2, 3, 0.55 * wa) + pair(6, 7, 0.45 * wa)
+         + pair(10, 11.5, -0.55 * wa) + pair(10, 11.5, 0.55 * wb)
+         + pair(18, 19.5, -0.45 * wa) + pair(18, 19.5, 0.45 * wb)
+         + pair(21, 22, -0.55 * wb) + pair(24, 25, -0.45 * wb))
+    rng = np.random.default_rng(37)
+    f = f * (1 + 0.02 * np.sin(2 * np.pi * 1.2 * t)) + rng.normal(0, 1.0, t.size)
+    refs = {"A": 730.0, "B": 615.0}
+    seg = Segmenter(SegmenterParams(rate_hz=rate), refs.get)
+    out = seg.add_tag(T0 + 3 * 10**9, "A") + seg.add_tag(T0 + 11 * 10**9, "B")
+    out += seg.add_samples(T0 + np.round(t * 1e9).astype(np.int64), f) + seg.flush()
+    (b,) = [c for c in out if c.tag == "B"]
+    assert b.status == "unweighable" or abs(b.samples_kg.mean() - wb) < 0.01 * wb, b.reason
+    if b.status == "unweighable":
+        assert "before the transient that bounds it" in b.reason
