@@ -139,14 +139,23 @@ def _truth():
     return sess
 
 
-@pytest.mark.parametrize("victim", ["store", "estimate", "segment", "acquire"])
+@pytest.mark.parametrize("victim", ["store", "store-twice", "estimate", "segment", "acquire"])
 def test_kill_9_a_service_during_a_session(tmp_path, hub_endpoint, victim):
     up = _Up(tmp_path, hub_endpoint)
+    twice = victim == "store-twice"
+    victim = victim.removesuffix("-twice")
     try:
         # Mid-session: the first weight is out, most cows are still to come.
         _wait(lambda: len(up.printed) >= 1 or up.proc.poll() is not None, 120, "the first weight")
         assert up.proc.poll() is None, up.log()[-3000:]
         up.kill_child(victim)
+        if twice:
+            # Again within the restarted store's first second: what it fetched back from the
+            # caches was not flushed yet, and must be fetched again.
+            _wait(lambda: "will not be recorded again" in up.log() or up.proc.poll() is not None, 60,
+                  "the restarted store to read its recordings")
+            time.sleep(0.3)
+            up.kill_child(victim)
     finally:
         rc = up.wait()
     log = up.log()
@@ -165,16 +174,11 @@ def test_kill_9_a_service_during_a_session(tmp_path, hub_endpoint, victim):
     assert all(n == 1 for n in index.values()), "a raw sample recorded twice"
     times = sorted(t for b in batches for t in b.sample_t_ns)
     assert len(set(times)) == len(times), "a raw sample time recorded twice"
-    if victim in ("segment", "estimate"):
-        # The store was up all along: the raw recording is complete.
+    if victim in ("segment", "estimate", "store"):
+        # The store was up all along, or restarted while acquire's cache still held what it
+        # had not flushed and what was published while it was down: it asks for that until
+        # acquire answers (services/store/service.py), so the raw recording is complete.
         assert sorted(index) == list(range(len(sess.force_kg))), "raw samples lost"
-        return
-    if victim == "store":
-        # Killed within its first second, the store loses its unflushed chunk (at most flush_s of
-        # recording, tests/store/test_store_service.py); what it then fetches back from the
-        # publishers' caches is not asserted here: in some runs the restarted store's history
-        # query reaches no cache (a known gap of the zenoh.ext recovery, reported on issue 8).
-        # The 10 s outage mid-session is asserted complete in test_nothing_is_lost_while_the_store_is_down.
         return
     # The restarted acquire continued the session on the first run's clock: the samples of the
     # time it was down are a counted gap in the index (none repeats, checked above), and the
