@@ -25,9 +25,13 @@ import psutil
 import pytest
 
 from services.acquire.sources import sim_sessions
+from services.estimate.service import Weighed
 from services.pipeline import process_file
 from services.simtools import reference_herd
+from shared import messages as m
 from shared.config import Settings
+from shared.keys import KEYS
+from shared.recording import read_records
 
 ROOT = Path(__file__).resolve().parents[1]
 # Three milkings of 8 cows, 240 simulated seconds: at --speed 20 about 12 s, so a service that
@@ -150,7 +154,89 @@ def test_kill_9_and_restart_every_crossing_gets_one_weight(tmp_path, hub_endpoin
         if kg is not None and tag is not None:
             assert abs(kg / true_kg[tag] - 1) < 0.03, (tag, kg, true_kg[tag])
 
+    # The restarted service took back what it missed, and estimate skipped what came twice.
+    counters: dict[str, Counter] = {"segment": Counter(), "estimate": Counter()}
+    health_key = KEYS["health"].expr("demo", "scale1", service="*")[: -len("*")]
+    for r in read_records(rec):
+        if r.topic.startswith(health_key):
+            h = r.decode()
+            assert isinstance(h, m.Health)
+            if h.service in counters:
+                counters[h.service] |= Counter(h.counters)
+    if victim == "segment":
+        assert counters["segment"]["crossings_recovered"] > 0, counters
+        assert counters["estimate"]["crossings_duplicate"] > 0, counters
+    else:
+        assert counters["estimate"]["crossings_recovered"] > 0, counters
+
     # What up printed: each crossing once, none missing.
     printed = Counter(round(p["t"], 3) for p in up.printed)
     assert sorted(printed) == sorted(round(t / 1e9, 3) for t in expected), "printed weights differ"
     assert all(n == 1 for n in printed.values()), f"a weight printed twice: {printed}"
+
+
+S = 10**9
+
+
+def test_a_crossing_found_again_is_recognised_by_its_section():
+    w = Weighed(limit=3)
+    w.add("s1", 10 * S, 20 * S)
+    w.add("s1", 20 * S, 31 * S)
+    assert w.seen("s1", 10 * S, 20 * S)  # the same section
+    assert w.seen("s1", 10 * S + 10**7, 20 * S + 10**7)  # boundaries a sample off
+    assert w.seen("s1", 14 * S, 20 * S)  # found from a start inside it: its partial section
+    assert w.seen("s1", 20 * S, 25 * S)  # closed early by a stop (flush)
+    assert not w.seen("s2", 10 * S, 20 * S)  # another scale
+    assert not w.seen("s1", 31 * S - 10**7, 40 * S)  # the next crossing touches its end
+    assert not w.seen("s1", 5 * S, 10 * S + 10**7)  # the previous one touches its start
+    w.add("s1", 31 * S, 40 * S)
+    w.add("s1", 40 * S, 50 * S)  # over the limit: the oldest is forgotten
+    assert len(w) == 3
+    assert not w.seen("s1", 10 * S, 20 * S)
+    assert w.seen("s1", 31 * S, 40 * S) and w.seen("s1", 41 * S, 50 * S)
+
+
+def _segment(events, herd: dict[str, float]) -> list:
+    from services.acquire.sources import TagEvent
+    from services.segment.stream import SegmentStream
+
+    stream = SegmentStream(Settings().segment.min_alone_s, Settings().segment.long_crossing_s, herd.get)
+    out = []
+    for e in events:
+        out += stream.tag(e.t_ns, e.tag) if isinstance(e, TagEvent) else stream.samples(
+            e.t_ns, e.force_kg, e.rate_hz)
+    return out + stream.flush()
+
+
+@pytest.mark.parametrize("seed", [11, 12])
+def test_a_segmenter_restarted_from_a_cache_starting_mid_session_doubles_and_loses_nothing(seed):
+    # The segmenter killed at t_kill, restarted on what acquire's cache holds: from a batch 20 s
+    # or more before (mid-crossing, or a few seconds before a cow; the cache of a long session no
+    # longer reaches its start). The crossings it finds again can be a sample off (its zero
+    # tracker started elsewhere), the first one partial. Estimate's rule must keep exactly one
+    # weighed crossing per crossing of the session.
+    from services.acquire.sources import TagEvent, simulated
+
+    herd = reference_herd(seed, COWS)
+    events = list(simulated(seed, COWS, GROUPS, 100.0, 0, 20))
+    whole = _segment(events, herd)
+    batches = [i for i, e in enumerate(events) if not isinstance(e, TagEvent)]
+    for frac in (0.05, 0.1, 0.15, 0.2, 0.25, 0.4, 0.55, 0.7, 0.9):
+        k = batches[int(frac * len(batches))]
+        cache_t0 = int(events[k].t_ns[0])
+        again = _segment(events[k:], herd)
+        for delay_s in (20, 60):
+            t_kill = cache_t0 + delay_s * S
+            weighed = Weighed()
+            kept = []
+            for c in [c for c in whole if c.t_off_ns <= t_kill] + again:
+                if not weighed.seen("s", c.t_on_ns, c.t_off_ns):
+                    weighed.add("s", c.t_on_ns, c.t_off_ns)
+                    kept.append(c)
+            # one kept crossing per crossing of the session, overlapping it by more than half
+            for c in whole:
+                same = [d for d in kept if 2 * (min(c.t_off_ns, d.t_off_ns) - max(c.t_on_ns, d.t_on_ns))
+                        > min(c.t_off_ns - c.t_on_ns, d.t_off_ns - d.t_on_ns)]
+                assert len(same) == 1, (frac, delay_s, (c.t_on_ns - cache_t0) / S, len(same))
+                assert same[0].tag == c.tag
+            assert len(kept) == len(whole), (frac, delay_s)

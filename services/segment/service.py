@@ -26,7 +26,6 @@ from collections import deque
 from collections.abc import Callable, Mapping
 
 import numpy as np
-import zenoh
 
 from services.segment.crossings import Crossing
 from services.segment.stream import SegmentStream
@@ -65,45 +64,40 @@ TAGS_REMEMBERED = 10_000
 
 def fetch_cached(session, key: str, kind: type[m.Message], stop: threading.Event,
                  on_error: Callable[[str, Exception], None] | None = None) -> list[m.Message]:
-    """What the cached publishers of ``key`` hold now (:class:`shared.bus.Publisher`), decoded.
+    """Everything the cached publishers of ``key`` hold now (:func:`shared.bus.replay`), decoded.
 
-    Asks the caches of the Zenoh advanced publishers (``<key>/@adv/pub/**``, the layout of
-    ``zenoh.ext``) and waits until every one reached has answered: a Zenoh query ends when all
-    its queryables have replied. While a publisher of ``key`` is alive (its liveliness token)
-    but no cache has answered, it asks again, a few times: just after a session opens, the
-    routes to the queryables may not be known yet. An alive publisher with an empty cache also
-    answers nothing, so after ``FETCH_ATTEMPTS`` it gives up.
+    Each publisher's answer ends with a mark that it is complete, so a publisher that is alive
+    (its replay liveliness token) but did not answer — just after a session opens, the route to
+    it may not be known yet — is asked again, up to ``FETCH_ATTEMPTS`` times.
 
     Returns
     -------
     list of Message
-        Every cached message of type ``kind`` (each publisher's in its order); empty when no
-        publisher is alive or none holds anything.
+        The messages of type ``kind``, each publisher's in its order; empty when no publisher
+        of ``key`` is alive, or the alive ones hold nothing.
     """
-    selector = f"{key}/@adv/pub/**"
-    for attempt in range(FETCH_ATTEMPTS):
-        got: list[m.Message] = []
+    got: list[m.Message] = []
+
+    def take(topic: str, data: bytes) -> None:
         try:
-            replies = session.get(selector, target=zenoh.QueryTarget.ALL,
-                                  consolidation=zenoh.ConsolidationMode.NONE,
-                                  accept_replies=zenoh.ReplyKeyExpr.ANY, timeout=FETCH_TIMEOUT_S)
-            for reply in replies:
-                if reply.ok is None:
-                    continue
-                try:
-                    got.append(m.decode(kind, reply.ok.payload.to_bytes()))
-                except Exception as exc:  # noqa: BLE001 - a bad payload is a counted rejection
-                    if on_error is not None:
-                        on_error(key, exc)
-            alive = bool(got) or any(r.ok is not None for r in session.liveliness().get(
-                selector, timeout=FETCH_TIMEOUT_S))
-        except zenoh.ZError as exc:
-            log.warning("fetching the cache of %s failed: %s", key, exc)
-            got, alive = [], True
-        if got or not alive:
+            got.append(m.decode(kind, data))
+        except Exception as exc:  # noqa: BLE001 - a bad payload is a counted rejection
+            if on_error is not None:
+                on_error(topic, exc)
+
+    sources = bus.replay_key(key)
+    for _ in range(FETCH_ATTEMPTS):
+        got.clear()
+        if bus.replay(session, sources, None, take, FETCH_TIMEOUT_S):
             return got
-        if attempt + 1 < FETCH_ATTEMPTS and stop.wait(FETCH_RETRY_S):
-            break
+        try:
+            alive = any(r.ok is not None for r in session.liveliness().get(sources, timeout=FETCH_TIMEOUT_S))
+        except Exception as exc:  # noqa: BLE001 - zenoh.ZError; asked again below
+            log.warning("looking for the publishers of %s failed: %s", key, exc)
+            alive = True
+        if not alive or stop.wait(FETCH_RETRY_S):
+            return []
+    log.warning("no publisher of %s answered after %d attempts: nothing fetched", key, FETCH_ATTEMPTS)
     return []
 
 
