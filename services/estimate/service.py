@@ -186,7 +186,10 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         if not cached:
             return
         fetched = True
-        n = sum(weigh_once(c) for c in sorted(cached, key=lambda c: (c.scale, c.t_on_ns)))
+        n = 0
+        for c in sorted(cached, key=lambda c: (c.scale, c.t_on_ns)):
+            n += weigh_once(c)
+            health.tick()
         health.count("crossings_recovered", n)
         log.info("weighed %d of the %d crossings segment's cache held", n, len(cached))
 

@@ -8,12 +8,16 @@ the sample batches and tag reads acquire's publishers keep in their caches
 (:func:`fetch_cached`, 5000 messages per key) and segments them again from the oldest, in
 time order, so the crossing that was open when it died, and those that closed while it was
 down, are found as if it had never stopped. Crossings it had published already come out again;
-estimate recognises them (``services/estimate/service.py``). The core gives the same crossings
-for any chunking, and its zero tracker forgets where it started once the platform has been
-empty a few seconds, so a crossing found again has the same section times. It fetches again
+estimate recognises them by the stretch their sections cover (``services/estimate/service.py``).
+The core gives the same crossings for any chunking, and its zero tracker forgets where it
+started once the platform has been empty a few seconds: from the start of the session a
+crossing found again has the same section times; from a cache that starts mid-session its
+bounds can be a sample off, and the first one is partial. It fetches again
 when the first live message shows a publisher that published before it (the first fetch, right
 after the session opens, can reach no cache yet). What comes both from a cache and live is fed
-once. Detector traces of the samples fetched back are not published again.
+once. Detector traces are not published for what it segments from the caches (its previous
+run published most of them; the trace of the time it was down is missing from the viewer and
+the recording).
 """
 
 from __future__ import annotations
@@ -247,6 +251,7 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
                 else:
                     n_tags += feed_tag(msg)
                 count_rejections()
+                health.tick()
         finally:
             recovering = False
         health.count("samples_recovered", n_samples)
