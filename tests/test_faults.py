@@ -121,6 +121,8 @@ def _raw_batches(data: Path) -> list[m.SampleBatch]:
     key = KEYS["samples"].expr(FARM, SCALE)
     out = []
     for path in sorted((data / "recordings").glob("*.mcap")):
+        if path.stat().st_size == 0:
+            continue  # its writer was killed before it flushed even the file's header
         out += [r.decode() for r in read_records(path) if r.topic == key]
     return out
 
@@ -141,9 +143,11 @@ def _truth():
 
 @pytest.mark.parametrize("victim", ["store", "store-twice", "estimate", "segment", "acquire"])
 def test_kill_9_a_service_during_a_session(tmp_path, hub_endpoint, victim):
-    up = _Up(tmp_path, hub_endpoint)
     twice = victim == "store-twice"
     victim = victim.removesuffix("-twice")
+    # Killed twice, the store must be back while acquire still runs (at 10x the session goes on
+    # for seconds after the second restart): acquire's cache ends with it.
+    up = _Up(tmp_path, hub_endpoint, *(["--speed", "10"] if twice else []))
     try:
         # Mid-session: the first weight is out, most cows are still to come.
         _wait(lambda: len(up.printed) >= 1 or up.proc.poll() is not None, 120, "the first weight")
