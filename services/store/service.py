@@ -268,7 +268,6 @@ class _CatchUp:
         self._stop = stop
         self._cond = threading.Condition()
         self._asks: dict[str, _Ask] = {}
-        self._alive: set[str] = set()
         self._ticket = 0
         self._thread = threading.Thread(target=self._run, name="store-replay", daemon=True)
 
@@ -286,26 +285,19 @@ class _CatchUp:
         with self._cond:
             self._ticket += 1
             old = self._asks.get(key)
-            if old is not None and (old.since_ns is None or (since_ns is not None and old.since_ns < since_ns)):
+            if old is not None and (old.since_ns is None
+                                    or (since_ns is not None and old.since_ns < since_ns)):
                 since_ns = old.since_ns
             self._asks[key] = _Ask(since_ns, self._ticket, time.monotonic())
             self._cond.notify_all()
             return self._ticket
 
-    def covers(self, topic: str) -> bool:
-        """Whether a publisher of ``topic`` is known alive (asked until it answers)."""
-        with self._cond:
-            return any(bus.replay_topic(k) == topic for k in self._alive)
-
     def source(self, key: str, alive: bool, since_ns: int | None) -> None:
         """A publisher's replay source came (ask it) or went (stop asking it)."""
         if alive:
-            with self._cond:
-                self._alive.add(key)
             self.want(key, since_ns)
             return
         with self._cond:
-            self._alive.discard(key)
             self._asks.pop(key, None)
 
     def _run(self) -> None:
@@ -407,11 +399,11 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
     def on_sample(sample: zenoh.Sample) -> None:
         topic = str(sample.key_expr)
         if topic not in live_topics:
-            # Its publisher is reachable now: ask it for what was missed, unless its
-            # liveliness token (watched below) came first and it is being asked already.
+            # Live messages reach the store now: a replay asked now covers all that was
+            # published before them (its liveliness token, watched below, may have been
+            # answered before this route existed, or may come later).
             live_topics.add(topic)
-            if not catchup.covers(topic):
-                catchup.want(bus.replay_key(topic), recorded.last_t_ns.get(topic))
+            catchup.want(bus.replay_key(topic), recorded.last_t_ns.get(topic))
         try:
             inbox.put_nowait((topic, sample.payload.to_bytes()))
         except queue.Full:

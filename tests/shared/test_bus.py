@@ -136,6 +136,7 @@ def test_a_plain_publisher_serves_no_replay(hub_endpoint):
 
 
 def test_replay_keys_map_back_to_their_key():
-    assert bus.replay_topic(bus.replay_key("walkweigh/f/s/raw/samples", "ab12")) == "walkweigh/f/s/raw/samples"
+    key = "walkweigh/f/s/raw/samples"
+    assert bus.replay_topic(bus.replay_key(key, "ab12")) == key
     with pytest.raises(ValueError, match="not a replay key"):
         bus.replay_topic("walkweigh/f/s/raw/samples")
