@@ -441,3 +441,34 @@ def test_samples_no_cache_holds_are_counted_lost(system):
     assert max(h.counters.get("samples_lost", 0) for h in health) == resume - recorded_end
     assert min(_indices(data).keys() - set(range(recorded_end))) == resume
     assert _store_log_says(system, f"samples {recorded_end} to {resume - 1} of {SAMPLES} are lost")
+
+
+def test_catch_up_asks_again_until_answered_and_delivers_the_answer_after_its_messages(monkeypatch):
+    calls: list[tuple[str, int | None]] = []
+    end = bus.ReplayEnd(source="k/@replay/1", held=2, sent=2, first_t_ns=5, first_seq=0)
+
+    def fake_replay(session, key, since_ns, on_message, timeout_s):
+        calls.append((key, since_ns))
+        if len(calls) < 3:
+            return []  # nobody reached yet
+        on_message("k", b"one")
+        on_message("k", b"two")
+        return [end]
+
+    monkeypatch.setattr(store_service.bus, "replay", fake_replay)
+    monkeypatch.setattr(store_service, "REPLAY_RETRY_S", (0.01, 0.02))
+    got: list = []
+    stop = threading.Event()
+    catchup = store_service._CatchUp(None, got.append, stop)
+    ticket = catchup.want("k/@replay/*", 40)
+    later = catchup.want("k/@replay/*", 70)  # merged: asked once, from the earlier time
+    catchup.start()
+    try:
+        _wait(lambda: any(isinstance(g, store_service._Answered) for g in got), 10, "the answer")
+    finally:
+        stop.set()
+        catchup.join(5)
+    assert later > ticket
+    assert calls == [("k/@replay/*", 40)] * 3
+    assert got[:2] == [("k", b"one"), ("k", b"two")]
+    assert got[2] == store_service._Answered("k/@replay/*", later, (end,), 3)
