@@ -196,6 +196,9 @@ def test_kill_9_a_service_during_a_session(tmp_path, hub_endpoint, victim):
     assert max(missing) < resume, "samples after the resume point are missing"
     assert set(range(resume, n)) <= set(index)
     assert min(missing) > 0, "the first run's samples are missing"
+    # The store found the hole, asked the restarted acquire for it and counted it lost.
+    key = KEYS["samples"].expr(FARM, SCALE)
+    assert f"samples {min(missing)} to {max(missing)} of {key} are lost" in log, log[-3000:]
 
 
 class _Bus:
