@@ -352,3 +352,49 @@ def watch_replay_sources(session: zenoh.Session, prefix: str,
             log.exception("replay source handler for %s failed", sample.key_expr)
 
     return session.liveliness().declare_subscriber(replay_key(prefix), _on_token, history=True)
+
+
+#: How long one cache fetch waits for the publishers' answers, seconds.
+FETCH_TIMEOUT_S = 5.0
+#: Fetches while a publisher is alive but no cache answered (routes still being set up), and the
+#: pause between them, seconds.
+FETCH_ATTEMPTS, FETCH_RETRY_S = 8, 0.25
+
+
+def fetch_cached(session, key: str, kind: type[m.Message], stop: threading.Event,
+                 on_error: Callable[[str, Exception], None] | None = None) -> list[m.Message]:
+    """Everything the cached publishers of ``key`` hold now (:func:`replay`), decoded.
+
+    Each publisher's answer ends with a mark that it is complete, so a publisher that is alive
+    (its replay liveliness token) but did not answer — just after a session opens, the route to
+    it may not be known yet — is asked again, up to ``FETCH_ATTEMPTS`` times.
+
+    Returns
+    -------
+    list of Message
+        The messages of type ``kind``, each publisher's in its order; empty when no publisher
+        of ``key`` is alive, or the alive ones hold nothing.
+    """
+    got: list[m.Message] = []
+
+    def take(topic: str, data: bytes) -> None:
+        try:
+            got.append(m.decode(kind, data))
+        except Exception as exc:  # noqa: BLE001 - a bad payload is a counted rejection
+            if on_error is not None:
+                on_error(topic, exc)
+
+    sources = replay_key(key)
+    for _ in range(FETCH_ATTEMPTS):
+        got.clear()
+        if replay(session, sources, None, take, FETCH_TIMEOUT_S):
+            return got
+        try:
+            alive = any(r.ok is not None for r in session.liveliness().get(sources, timeout=FETCH_TIMEOUT_S))
+        except Exception as exc:  # noqa: BLE001 - zenoh.ZError; asked again below
+            log.warning("looking for the publishers of %s failed: %s", key, exc)
+            alive = True
+        if not alive or stop.wait(FETCH_RETRY_S):
+            return []
+    log.warning("no publisher of %s answered after %d attempts: nothing fetched", key, FETCH_ATTEMPTS)
+    return []

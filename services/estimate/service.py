@@ -22,7 +22,7 @@ import logging
 import queue
 import threading
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 
 import numpy as np
 
@@ -44,10 +44,6 @@ log = logging.getLogger("walkweigh.estimate")
 SECTIONS_REMEMBERED = 20_000
 #: Sections looked at before a crossing's once one ends before it starts (:meth:`Weighed.seen`).
 LOOK_BEHIND = 4
-#: How long one cache fetch waits for the publishers' answers, seconds.
-FETCH_TIMEOUT_S = 5.0
-#: Fetches while a publisher is alive but no cache answered, and the pause between them, s.
-FETCH_ATTEMPTS, FETCH_RETRY_S = 8, 0.25
 
 
 def weight_message(c: m.Crossing, method: str, seq: int) -> m.Weight:
@@ -109,45 +105,6 @@ class Weighed:
         return sum(len(s) for s in self._starts.values())
 
 
-def fetch_cached(session, key: str, kind: type[m.Message], stop: threading.Event,
-                 on_error: Callable[[str, Exception], None] | None = None) -> list[m.Message]:
-    """Everything the cached publishers of ``key`` hold now (:func:`shared.bus.replay`), decoded.
-
-    Each publisher's answer ends with a mark that it is complete, so a publisher that is alive
-    (its replay liveliness token) but did not answer — just after a session opens, the route to
-    it may not be known yet — is asked again, up to ``FETCH_ATTEMPTS`` times.
-
-    Returns
-    -------
-    list of Message
-        The messages of type ``kind``, each publisher's in its order; empty when no publisher
-        of ``key`` is alive, or the alive ones hold nothing.
-    """
-    got: list[m.Message] = []
-
-    def take(topic: str, data: bytes) -> None:
-        try:
-            got.append(m.decode(kind, data))
-        except Exception as exc:  # noqa: BLE001 - a bad payload is a counted rejection
-            if on_error is not None:
-                on_error(topic, exc)
-
-    sources = bus.replay_key(key)
-    for _ in range(FETCH_ATTEMPTS):
-        got.clear()
-        if bus.replay(session, sources, None, take, FETCH_TIMEOUT_S):
-            return got
-        try:
-            alive = any(r.ok is not None for r in session.liveliness().get(sources, timeout=FETCH_TIMEOUT_S))
-        except Exception as exc:  # noqa: BLE001 - zenoh.ZError; asked again below
-            log.warning("looking for the publishers of %s failed: %s", key, exc)
-            alive = True
-        if not alive or stop.wait(FETCH_RETRY_S):
-            return []
-    log.warning("no publisher of %s answered after %d attempts: nothing fetched", key, FETCH_ATTEMPTS)
-    return []
-
-
 def main(session, settings: Settings, stop: threading.Event) -> int:
     """Weigh every crossing until ``stop`` is set."""
     b = settings.bus
@@ -182,7 +139,7 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
     def catch_up() -> None:
         """Weigh what segment's cache holds and was not weighed here, oldest first."""
         nonlocal fetched
-        cached = fetch_cached(session, crossings_key, m.Crossing, stop, on_error)
+        cached = bus.fetch_cached(session, crossings_key, m.Crossing, stop, on_error)
         if not cached:
             return
         fetched = True

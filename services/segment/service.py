@@ -5,7 +5,7 @@ sees one ordered stream and reference-weight queries never run inside a Zenoh ca
 
 A restarted segment loses nothing acquire still holds: before it takes live input it fetches
 the sample batches and tag reads acquire's publishers keep in their caches
-(:func:`fetch_cached`, 5000 messages per key) and segments them again from the oldest, in
+(:func:`shared.bus.fetch_cached`, 5000 messages per key) and segments them again from the oldest, in
 time order, so the crossing that was open when it died, and those that closed while it was
 down, are found as if it had never stopped. Crossings it had published already come out again;
 estimate recognises them by the stretch their sections cover (``services/estimate/service.py``).
@@ -57,52 +57,8 @@ def crossing_message(c: Crossing, scale: str, seq: int) -> m.Crossing:
         samples_kg=[float(x) for x in np.asarray(c.samples_kg, dtype=np.float64)])
 
 
-#: How long one cache fetch waits for the publishers' answers, seconds.
-FETCH_TIMEOUT_S = 5.0
-#: Fetches while a publisher is alive but no cache answered (routes still being set up), and the
-#: pause between them, seconds.
-FETCH_ATTEMPTS, FETCH_RETRY_S = 8, 0.25
 #: Tag reads remembered to feed each read once (a cache and the live stream both bring it).
 TAGS_REMEMBERED = 10_000
-
-
-def fetch_cached(session, key: str, kind: type[m.Message], stop: threading.Event,
-                 on_error: Callable[[str, Exception], None] | None = None) -> list[m.Message]:
-    """Everything the cached publishers of ``key`` hold now (:func:`shared.bus.replay`), decoded.
-
-    Each publisher's answer ends with a mark that it is complete, so a publisher that is alive
-    (its replay liveliness token) but did not answer — just after a session opens, the route to
-    it may not be known yet — is asked again, up to ``FETCH_ATTEMPTS`` times.
-
-    Returns
-    -------
-    list of Message
-        The messages of type ``kind``, each publisher's in its order; empty when no publisher
-        of ``key`` is alive, or the alive ones hold nothing.
-    """
-    got: list[m.Message] = []
-
-    def take(topic: str, data: bytes) -> None:
-        try:
-            got.append(m.decode(kind, data))
-        except Exception as exc:  # noqa: BLE001 - a bad payload is a counted rejection
-            if on_error is not None:
-                on_error(topic, exc)
-
-    sources = bus.replay_key(key)
-    for _ in range(FETCH_ATTEMPTS):
-        got.clear()
-        if bus.replay(session, sources, None, take, FETCH_TIMEOUT_S):
-            return got
-        try:
-            alive = any(r.ok is not None for r in session.liveliness().get(sources, timeout=FETCH_TIMEOUT_S))
-        except Exception as exc:  # noqa: BLE001 - zenoh.ZError; asked again below
-            log.warning("looking for the publishers of %s failed: %s", key, exc)
-            alive = True
-        if not alive or stop.wait(FETCH_RETRY_S):
-            return []
-    log.warning("no publisher of %s answered after %d attempts: nothing fetched", key, FETCH_ATTEMPTS)
-    return []
 
 
 class _ReferenceCache:
@@ -232,8 +188,8 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
     def catch_up() -> None:
         """Segment what acquire's caches hold, oldest first, samples and tags in time order."""
         nonlocal recovering, fetched
-        batches = fetch_cached(session, samples_key, m.SampleBatch, stop, on_error)
-        tags = fetch_cached(session, tags_key, m.TagRead, stop, on_error)
+        batches = bus.fetch_cached(session, samples_key, m.SampleBatch, stop, on_error)
+        tags = bus.fetch_cached(session, tags_key, m.TagRead, stop, on_error)
         if not batches and not tags:
             return
         fetched = True
