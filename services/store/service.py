@@ -71,6 +71,17 @@ def recordings_dir(settings: Settings) -> Path:
 class _Header(msgspec.Struct):
     seq: int = 0
     t_ns: int = 0
+    crossing_index: int = -1  # weights only
+
+
+def _identity(topic: str, head: _Header) -> tuple[str, int, int]:
+    """What makes a recorded message the same as another: its publisher's sequence number and time,
+    and for a weight the crossing it weighs (a restarted estimate weighs a crossing again, with a
+    new sequence number: the same weight).
+    """
+    if head.crossing_index >= 0 and topic.endswith("/weights"):
+        return topic, -1 - head.crossing_index, head.t_ns
+    return topic, head.seq, head.t_ns
 
 
 _HEADER = msgspec.json.Decoder(_Header)
@@ -142,7 +153,7 @@ def read_back(folder: Path, seen: _Seen, files: int = SEED_FILES) -> Recorded:
         try:
             for rec in read_records(path, report=report):
                 head = _HEADER.decode(rec.data)
-                seen.add((rec.topic, head.seq, head.t_ns))
+                seen.add(_identity(rec.topic, head))
                 out.messages += 1
                 out.last_t_ns[rec.topic] = max(head.t_ns, out.last_t_ns.get(rec.topic, head.t_ns))
                 if rec.schema == m.SampleBatch.SCHEMA:
@@ -470,7 +481,7 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
             health.count("rejected_payload")
             log.warning("not recording a payload on %s: %s", topic, exc)
             return
-        if not seen.add((topic, head.seq, head.t_ns)):
+        if not seen.add(_identity(topic, head)):
             health.count("duplicates_skipped")
             return
         if key.name == "samples":

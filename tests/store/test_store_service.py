@@ -208,6 +208,41 @@ def test_queries_history_herd_and_unknown_tag(tmp_path, hub_endpoint, database):
     db.close()
 
 
+def test_a_weight_published_again_by_a_restarted_estimate_is_recorded_once(tmp_path, hub_endpoint, database):
+    """A restarted estimate weighs a crossing again under a new sequence number: the same weight."""
+    data = tmp_path / "data"
+    hub = bus.open_session(BusSettings(mode="router", listen=(hub_endpoint,), connect=()))
+    store_session = bus.open_session(BusSettings(connect=(hub_endpoint,)))
+    settings = Settings(bus=BusSettings(connect=(hub_endpoint,)),
+                        store=StoreSettings(data_dir=str(data), database=database))
+    stop = threading.Event()
+    thread = threading.Thread(target=store_service.main, args=(store_session, settings, stop))
+    thread.start()
+    t = time.time_ns()
+    weights = [m.Weight(seq=seq, t_ns=t + 10**9 * index, scale=SCALE, crossing_index=index,
+                        tag="982000000000001", weight_kg=650.0 + index, uncertainty_kg=1.0,
+                        status="ok", method="cycles")
+               # a restart after two weights, the cache starting at crossing 1: seq starts again
+               for seq, index in ((0, 0), (1, 1), (0, 1), (1, 2))]
+    try:
+        _wait(lambda: bus.query(hub, KEYS["herd_latest"].expr(FARM), m.HerdLatest, 0.5) is not None,
+              30, "the store")
+        pub = bus.Publisher(hub, WEIGHTS)
+        for w in weights:
+            pub.put(w)
+        _wait(lambda: len(Database(database).weighings(source="live")) == 3, 30, "three weighings")
+        time.sleep(1.0)  # anything doubled would arrive by now
+        pub.undeclare()
+    finally:
+        stop.set()
+        thread.join(30)
+        store_session.close()
+        hub.close()
+    recorded = _records(data, WEIGHTS)
+    assert sorted((w.crossing_index, w.weight_kg) for w in recorded) == [(0, 650.0), (1, 651.0), (2, 652.0)]
+    assert len(Database(database).weighings(source="live")) == 3
+
+
 def _sim_truth(seed: int, cows: int) -> int:
     """Samples the simulated session has."""
     return sum(len(e.t_ns) for e in sources.simulated(seed, cows, 1, 100.0, 0, 20)
