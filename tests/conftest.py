@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import socket
+import time
 
 import pytest
 
@@ -32,3 +33,19 @@ def shared_dir():
 
 
 KFINO = shared_dir() / "data" / "kfino"
+
+
+def poll(cond, timeout_s: float = 5.0) -> bool:
+    """Call ``cond`` every 50 ms until it is true (True) or ``timeout_s`` has passed (False)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def wait_for(cond, timeout_s: float, what: str) -> None:
+    """Poll ``cond`` until true; fail naming ``what`` if it never is (a liveness bound only)."""
+    if not poll(cond, timeout_s):
+        pytest.fail(f"timed out after {timeout_s} s waiting for {what}")

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import psutil
 import pytest
+from conftest import wait_for
 
 from services.acquire import sources
 from services.acquire.sources import sim_sessions
@@ -35,15 +36,6 @@ from shared.recording import read_records
 ROOT = Path(__file__).resolve().parents[1]
 SEED, COWS = 11, 8
 FARM, SCALE = "demo", "scale1"
-
-
-def _wait(cond, timeout_s: float, what: str) -> None:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return
-        time.sleep(0.05)
-    pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
 
 
 def _child(parent_pid: int, name: str) -> psutil.Process | None:
@@ -103,7 +95,7 @@ class _Up:
         p = _child(self.proc.pid, name)
         assert p is not None, f"no {name} child of up:\n{self.log()[-3000:]}"
         os.kill(p.pid, signal.SIGKILL)
-        _wait(lambda: (c := _child(self.proc.pid, name)) is not None and c.pid != p.pid, 60,
+        wait_for(lambda: (c := _child(self.proc.pid, name)) is not None and c.pid != p.pid, 60,
               f"up to restart {name}")
         return p.pid
 
@@ -150,13 +142,13 @@ def test_kill_9_a_service_during_a_session(tmp_path, hub_endpoint, victim):
     up = _Up(tmp_path, hub_endpoint, *(["--speed", "10"] if twice else []))
     try:
         # Mid-session: the first weight is out, most cows are still to come.
-        _wait(lambda: len(up.printed) >= 1 or up.proc.poll() is not None, 120, "the first weight")
+        wait_for(lambda: len(up.printed) >= 1 or up.proc.poll() is not None, 120, "the first weight")
         assert up.proc.poll() is None, up.log()[-3000:]
         up.kill_child(victim)
         if twice:
             # Again within the restarted store's first second: what it fetched back from the
             # caches was not flushed yet, and must be fetched again.
-            _wait(lambda: "will not be recorded again" in up.log() or up.proc.poll() is not None, 60,
+            wait_for(lambda: "will not be recorded again" in up.log() or up.proc.poll() is not None, 60,
                   "the restarted store to read its recordings")
             time.sleep(0.3)
             up.kill_child(victim)
@@ -257,7 +249,7 @@ def _healthy(session, names: set[str], timeout_s: float) -> None:
     sub = bus.subscribe(session, KEYS["health"].expr(FARM, SCALE, service="*"), m.Health,
                         lambda k, h: seen.add(h.service))
     try:
-        _wait(lambda: names <= seen, timeout_s, f"health of {sorted(names - seen)}")
+        wait_for(lambda: names <= seen, timeout_s, f"health of {sorted(names - seen)}")
     finally:
         sub.undeclare()
 
@@ -270,14 +262,14 @@ def test_router_restart_the_pipeline_resumes_by_itself(system):
                  "--groups", "4")
     weights_before: list[m.Weight] = []
     sub = _collect(system.router, KEYS["weights"].expr(FARM, SCALE), m.Weight, weights_before)
-    _wait(lambda: len(weights_before) >= 2, 120, "weights through the first router")
+    wait_for(lambda: len(weights_before) >= 2, 120, "weights through the first router")
     sub.undeclare()
     system.router.close()
     time.sleep(1.0)  # the router is down for a moment: services retry their connect endpoint
     system.router = system.open_router()
     weights_after: list[m.Weight] = []
     sub = _collect(system.router, KEYS["weights"].expr(FARM, SCALE), m.Weight, weights_after)
-    _wait(lambda: len(weights_after) >= 3 or system.procs["acquire"].poll() is not None, 120,
+    wait_for(lambda: len(weights_after) >= 3 or system.procs["acquire"].poll() is not None, 120,
           "weights through the restarted router")
     assert len(weights_after) >= 3, (system.log("segment")[-2000:], system.log("acquire")[-2000:])
     last_before = max(w.t_ns for w in weights_before)
@@ -311,8 +303,8 @@ def test_publisher_at_twice_the_configured_rate(system):
                 time.sleep(0.002)  # a paced source: the segment's inbox is bounded
         system.procs["segment"].send_signal(signal.SIGTERM)  # closes the open crossing
         assert system.procs["segment"].wait(30) == 0, system.log("segment")[-2000:]
-        _wait(lambda: any(h.detail == "stopped" for h in health), 30, "segment to stop")
-        _wait(lambda: len(weights) >= 4, 30, "the weights")
+        wait_for(lambda: any(h.detail == "stopped" for h in health), 30, "segment to stop")
+        wait_for(lambda: len(weights) >= 4, 30, "the weights")
     finally:
         sub.undeclare()
         hsub.undeclare()
@@ -361,7 +353,7 @@ def test_disk_full_under_the_store(system, small_disk):
     import numpy as np
 
     store = system.start("store", "--data-dir", str(small_disk))
-    _wait(lambda: bus.query(system.router, KEYS["herd_latest"].expr(FARM), m.HerdLatest, 0.5)
+    wait_for(lambda: bus.query(system.router, KEYS["herd_latest"].expr(FARM), m.HerdLatest, 0.5)
           is not None, 60, "the store's queryables")
     pub_s = bus.open_session(BusSettings(connect=(system.hub,), listen=("tcp/127.0.0.1:0",)))
     rng = np.random.default_rng(1)
@@ -381,7 +373,7 @@ def test_disk_full_under_the_store(system, small_disk):
             time.sleep(0.01)
             if i % 20 == 0 and "No space left" in system.log("store"):
                 break
-        _wait(lambda: "No space left" in system.log("store") or store.poll() is not None, 60,
+        wait_for(lambda: "No space left" in system.log("store") or store.poll() is not None, 60,
               "the store to meet the full disk")
         time.sleep(1.0)
         # It is still up and answering; sent on a full disk, these are dropped, not a crash.
@@ -454,7 +446,7 @@ def test_weights_on_a_full_disk_do_not_kill_the_store_and_are_stored_when_space_
     import sqlite3
 
     store = system.start("store", "--data-dir", str(small_disk))
-    _wait(lambda: bus.query(system.router, KEYS["herd_latest"].expr(FARM), m.HerdLatest, 0.5)
+    wait_for(lambda: bus.query(system.router, KEYS["herd_latest"].expr(FARM), m.HerdLatest, 0.5)
           is not None, 60, "the store's queryables")
     filler = small_disk / "filler"
     with open(filler, "wb") as f:
@@ -487,7 +479,7 @@ def test_weights_on_a_full_disk_do_not_kill_the_store_and_are_stored_when_space_
             finally:
                 con.close()
 
-        _wait(lambda: stored() == 200, 30, "the kept weights written once space returned")
+        wait_for(lambda: stored() == 200, 30, "the kept weights written once space returned")
     finally:
         pub_s.close()
     log = system.log("store")

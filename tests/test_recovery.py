@@ -17,12 +17,12 @@ import sqlite3
 import subprocess
 import sys
 import threading
-import time
 from collections import Counter
 from pathlib import Path
 
 import psutil
 import pytest
+from conftest import wait_for
 
 from services.acquire.sources import sim_sessions
 from services.estimate.service import Weighed
@@ -37,15 +37,6 @@ ROOT = Path(__file__).resolve().parents[1]
 # Three milkings of 8 cows, 240 simulated seconds: at --speed 20 about 12 s, so a service that
 # is killed at the first weight is down (backoff, start-up) while several crossings close.
 SEED, COWS, GROUPS, SPEED = 11, 8, 3, 20
-
-
-def _wait(cond, timeout_s: float, what: str) -> None:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return
-        time.sleep(0.05)
-    pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
 
 
 def _child(parent_pid: int, name: str) -> psutil.Process | None:
@@ -105,7 +96,7 @@ class _Up:
         p = _child(self.proc.pid, name)
         assert p is not None, f"no {name} child of up:\n{self.log()[-3000:]}"
         os.kill(p.pid, signal.SIGKILL)
-        _wait(lambda: (c := _child(self.proc.pid, name)) is not None and c.pid != p.pid, 60,
+        wait_for(lambda: (c := _child(self.proc.pid, name)) is not None and c.pid != p.pid, 60,
               f"up to restart {name}")
 
 
@@ -123,7 +114,7 @@ def test_kill_9_and_restart_every_crossing_gets_one_weight(tmp_path, hub_endpoin
     up = _Up(tmp_path, hub_endpoint)
     try:
         # Mid-session: the first weight is out, most crossings are still to come.
-        _wait(lambda: len(up.printed) >= 1 or up.proc.poll() is not None, 120, "the first weight")
+        wait_for(lambda: len(up.printed) >= 1 or up.proc.poll() is not None, 120, "the first weight")
         assert up.proc.poll() is None, up.log()[-3000:]
         up.kill_child(victim)
     finally:

@@ -4,19 +4,11 @@ import threading
 import time
 
 import pytest
+from conftest import poll
 
 from shared import bus
 from shared import messages as m
 from shared.config import BusSettings
-
-
-def _wait(cond, timeout=5.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.02)
-    return False
 
 
 def test_peers_meet_through_the_hub_and_reject_bad_payloads(hub_endpoint):
@@ -34,7 +26,7 @@ def test_peers_meet_through_the_hub_and_reject_bad_payloads(hub_endpoint):
                              tag="982000001088420", weight_kg=612.0, uncertainty_kg=1.0, status="ok",
                              method="mean"))
         a.put("walkweigh/t/s/weights", b"not json")
-        assert _wait(lambda: len(got) == 5 and len(errors) == 1)
+        assert poll(lambda: len(got) == 5 and len(errors) == 1)
         assert [w.seq for w in got] == [0, 1, 2, 3, 4]
         sub.undeclare()
     finally:
@@ -53,7 +45,7 @@ def test_query_reply_and_timeout(hub_endpoint):
                                                            source="herd")))
 
         qbl = b.declare_queryable("walkweigh/t/herd/reference/*", answer)
-        assert _wait(lambda: bus.query(a, "walkweigh/t/herd/reference/1", m.ReferenceWeight, 1.0)
+        assert poll(lambda: bus.query(a, "walkweigh/t/herd/reference/1", m.ReferenceWeight, 1.0)
                      is not None)
         r = bus.query(a, "walkweigh/t/herd/reference/982000001088420", m.ReferenceWeight, 2.0)
         assert r.tag == "982000001088420" and r.weight_kg == 600.0
@@ -75,7 +67,7 @@ def test_a_peer_started_before_its_router_finds_it(hub_endpoint):
         hub = bus.open_session(BusSettings(mode="router", listen=(hub_endpoint,), connect=()))
         late = bus.open_session(BusSettings(connect=(hub_endpoint,)))
         try:
-            assert _wait(lambda: (late.put("walkweigh/t/s/x", b"1"), got.is_set())[1], 10.0)
+            assert poll(lambda: (late.put("walkweigh/t/s/x", b"1"), got.is_set())[1], 10.0)
         finally:
             late.close()
             hub.close()
@@ -99,7 +91,7 @@ def test_a_cached_publisher_replays_what_it_holds_and_says_it_answered(hub_endpo
         pub = bus.Publisher(a, key, cache=5)
         for i in range(8):
             pub.put(_weight(pub, 1000 + i))
-        assert _wait(lambda: len(sources) == 1)
+        assert poll(lambda: len(sources) == 1)
         ((source, alive),) = sources
         assert alive and bus.replay_topic(source) == key
         got: list[tuple[str, int]] = []
@@ -115,7 +107,7 @@ def test_a_cached_publisher_replays_what_it_holds_and_says_it_answered(hub_endpo
         ends = bus.replay(b, source, 1006, collect, 5.0)
         assert got == [(key, 6), (key, 7)] and ends[0].sent == 2 and ends[0].held == 5
         pub.undeclare()
-        assert _wait(lambda: (source, False) in sources)
+        assert poll(lambda: (source, False) in sources)
         got.clear()
         assert bus.replay(b, bus.replay_key(key), None, collect, 0.5) == [] and got == []
         watch.undeclare()

@@ -5,6 +5,7 @@ import time
 
 import pytest
 import zenoh
+from conftest import poll
 
 from shared import bus
 from shared.config import BusSettings
@@ -45,15 +46,6 @@ def _client(pki, ep, name, timeout_s=3.0):
                                         tls_root_ca=str(pki / "farm-ca.pem"), **kw))
 
 
-def _wait(cond, timeout=5.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.05)
-    return False
-
-
 def test_only_nodes_with_a_certificate_of_the_farm_ca_take_part(pki, hub_endpoint):
     ep = hub_endpoint.replace("tcp/127.0.0.1", "tls/localhost")
     router = bus.open_session(BusSettings(mode="router", listen=(ep,), connect=(),
@@ -64,7 +56,7 @@ def test_only_nodes_with_a_certificate_of_the_farm_ca_take_part(pki, hub_endpoin
     try:
         got = []
         office.declare_subscriber("walkweigh/hof/**", lambda s: got.append(s.payload.to_bytes()))
-        assert _wait(lambda: (scale.put("walkweigh/hof/w1/weights", b"ok"), bool(got))[1])
+        assert poll(lambda: (scale.put("walkweigh/hof/w1/weights", b"ok"), bool(got))[1])
 
         for intruder in ("intruder", None):
             # A certificate from another CA, or none at all: the router refuses the link, so the
@@ -78,7 +70,7 @@ def test_only_nodes_with_a_certificate_of_the_farm_ca_take_part(pki, hub_endpoin
             bus.open_session(BusSettings(mode="client", connect=(plain,), listen=(), connect_timeout_s=2.0))
         n = len(got)
         scale.put("walkweigh/hof/w1/weights", b"after")
-        assert _wait(lambda: len(got) == n + 1)
+        assert poll(lambda: len(got) == n + 1)
         assert set(got) == {b"ok", b"after"}
     finally:
         for s in (scale, office, router):
@@ -109,14 +101,14 @@ def test_the_deployed_access_policy_keeps_remote_nodes_read_only(pki, tmp_path, 
         local.declare_subscriber("walkweigh/**",
                                  lambda s: at_local.append((str(s.key_expr), s.payload.to_bytes())))
         # The office reads what the scale publishes ...
-        assert _wait(lambda: (local.put("walkweigh/hof/w1/weights", b"612"), bool(at_office))[1])
+        assert poll(lambda: (local.put("walkweigh/hof/w1/weights", b"612"), bool(at_office))[1])
         # ... but what it publishes itself never gets past the router.
         for _ in range(10):
             office.put("walkweigh/hof/w1/raw/samples", b"forged")
             office.put("walkweigh/hof/w1/weights", b"forged")
             time.sleep(0.02)
         local.put("walkweigh/hof/w1/health/store", b"marker")
-        assert _wait(lambda: ("walkweigh/hof/w1/health/store", b"marker") in at_local)
+        assert poll(lambda: ("walkweigh/hof/w1/health/store", b"marker") in at_local)
         assert not [m for m in at_local if m[1] == b"forged"], "a remote node published through the router"
     finally:
         for s in (office, local, router):

@@ -16,7 +16,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from conftest import KFINO
+from conftest import KFINO, wait_for
 
 from services.acquire import sources
 from services.cli import main as cli
@@ -36,16 +36,6 @@ ROOT = Path(__file__).resolve().parents[2]
 FARM, SCALE = "demo", "scale1"
 SAMPLES = KEYS["samples"].expr(FARM, SCALE)
 WEIGHTS = KEYS["weights"].expr(FARM, SCALE)
-
-
-def _wait(cond, timeout_s, what):
-    """Poll ``cond`` until true; fail naming ``what`` if it never is (a liveness bound only)."""
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return
-        time.sleep(0.05)
-    pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
 
 
 class _System:
@@ -116,12 +106,12 @@ def _batch(i: int, t0: int) -> m.SampleBatch:
 def test_kill_9_loses_at_most_about_a_second(system, capsys):
     data = system.folder / "data"
     system.start("store")
-    _wait(system.store_ready, 60, "the store's queryables")
+    wait_for(system.store_ready, 60, "the store's queryables")
     # A plain publisher, no cache: what is measured is the recorder's own bound.
     pub_session = bus.open_session(BusSettings(connect=(system.hub_endpoint,)))
     try:
         raw = pub_session.declare_publisher(SAMPLES)
-        _wait(lambda: raw.matching_status.matching, 30, "the store's subscriber")
+        wait_for(lambda: raw.matching_status.matching, 30, "the store's subscriber")
         rate_hz, t0 = 50.0, time.time_ns()
         sent = 0
         start = time.monotonic()
@@ -177,7 +167,7 @@ def test_queries_history_herd_and_unknown_tag(tmp_path, hub_endpoint, database):
     thread.start()
     try:
         herd_key = KEYS["herd_latest"].expr(FARM)
-        _wait(lambda: bus.query(hub, herd_key, m.HerdLatest, 0.5) is not None, 30, "the store")
+        wait_for(lambda: bus.query(hub, herd_key, m.HerdLatest, 0.5) is not None, 30, "the store")
         herd = bus.query(hub, herd_key, m.HerdLatest, 10.0)
         assert [c.tag for c in herd.cows] == ["250016286863027", "982000000000002"]
         assert herd.cows[1].latest_kg is None and herd.cows[0].latest_kg == want.latest_kg
@@ -196,7 +186,7 @@ def test_queries_history_herd_and_unknown_tag(tmp_path, hub_endpoint, database):
             h = bus.query(hub, KEYS["cow_history"].expr(FARM, tag=ewe), m.CowHistory, 2.0)
             return h is not None and h.passes == 204 and h.days[-1].weight_kg == 70.0
 
-        _wait(updated, 30, "the new weighing in the history")
+        wait_for(updated, 30, "the new weighing in the history")
         pub.undeclare()
     finally:
         stop.set()
@@ -225,12 +215,12 @@ def test_a_weight_published_again_by_a_restarted_estimate_is_recorded_once(tmp_p
                # a restart after two weights, the cache starting at crossing 1: seq starts again
                for seq, index in ((0, 0), (1, 1), (0, 1), (1, 2))]
     try:
-        _wait(lambda: bus.query(hub, KEYS["herd_latest"].expr(FARM), m.HerdLatest, 0.5) is not None,
+        wait_for(lambda: bus.query(hub, KEYS["herd_latest"].expr(FARM), m.HerdLatest, 0.5) is not None,
               30, "the store")
         pub = bus.Publisher(hub, WEIGHTS)
         for w in weights:
             pub.put(w)
-        _wait(lambda: len(Database(database).weighings(source="live")) == 3, 30, "three weighings")
+        wait_for(lambda: len(Database(database).weighings(source="live")) == 3, 30, "three weighings")
         time.sleep(1.0)  # anything doubled would arrive by now
         pub.undeclare()
     finally:
@@ -263,10 +253,10 @@ def test_nothing_is_lost_while_the_store_is_down(system):
             bus.subscribe(system.hub, SAMPLES, m.SampleBatch, lambda k, b: indices.append(b.first_index))]
     for name in ("store", "segment", "estimate"):
         system.start(name)
-    _wait(system.store_ready, 60, "the store")
+    wait_for(system.store_ready, 60, "the store")
     acquire = system.start("acquire", "--source", "sim", "--seed", str(seed), "--cows", str(cows),
                            "--groups", "1", "--speed", "4")
-    _wait(lambda: len(indices) >= 60, 60, "samples flowing")
+    wait_for(lambda: len(indices) >= 60, 60, "samples flowing")
     system.procs["store"].send_signal(signal.SIGKILL)
     assert system.stop("store") == -signal.SIGKILL
     down_from = len(indices)
@@ -294,7 +284,7 @@ def test_nothing_is_lost_while_the_store_is_down(system):
         return bool(weights) and db_count() == len(weights) and got >= set(expected)
 
     try:
-        _wait(all_there, 90, "every batch in the recordings and every weight in the database")
+        wait_for(all_there, 90, "every batch in the recordings and every weight in the database")
     finally:
         got = {b.first_index for b in _records(data, SAMPLES)}
         missing = sorted(set(expected) - got)
@@ -410,31 +400,31 @@ def test_kill_9_at_the_worst_moments_loses_no_raw_sample(system):
     """
     data = system.folder / "data"
     system.start("store")
-    _wait(system.store_ready, 60, "the store")
+    wait_for(system.store_ready, 60, "the store")
     source = _Source(system.hub_endpoint).start()
     try:
-        _wait(lambda: len(_indices(data)) >= 2000, 60, "the first recorded chunks")
+        wait_for(lambda: len(_indices(data)) >= 2000, 60, "the first recorded chunks")
         system.procs["store"].send_signal(signal.SIGKILL)
         assert system.stop("store") == -signal.SIGKILL
         recorded_end = max(_indices(data)) + 1
         system.start("store")
-        _wait(system.store_ready, 60, "the restarted store")
+        wait_for(system.store_ready, 60, "the restarted store")
         time.sleep(0.3)
         system.procs["store"].send_signal(signal.SIGKILL)  # in its first second
         assert system.stop("store") == -signal.SIGKILL
         system.hub.close()
         system.start("store")
-        _wait(lambda: _store_log_says(system, "will not be recorded again"), 60, "the store's restart")
+        wait_for(lambda: _store_log_says(system, "will not be recorded again"), 60, "the store's restart")
         time.sleep(3.0)  # its subscriber declared and its first history query done, with no router
         system.hub = bus.open_session(BusSettings(mode="router", listen=(system.hub_endpoint,), connect=()))
-        _wait(system.store_ready, 60, "the restarted store through the new router")
+        wait_for(system.store_ready, 60, "the restarted store through the new router")
         time.sleep(1.0)
         source.stop()
         sent = source.next_index
         # What the store has to fetch back fits the publisher's cache: nothing here is gone.
         assert (sent - recorded_end) // 20 < bus.DEFAULT_CACHE
         try:
-            _wait(lambda: set(_indices(data)) >= set(range(sent)), 60, "every sample in the recordings")
+            wait_for(lambda: set(_indices(data)) >= set(range(sent)), 60, "every sample in the recordings")
         finally:
             missing = sorted(set(range(0, sent, 20)) - set(_indices(data)))
             print(f"{sent // 20} batches sent, first recording ended at {recorded_end}, missing "
@@ -452,9 +442,9 @@ def test_samples_no_cache_holds_are_counted_lost(system):
     """acquire and the store both killed: what only the dead acquire held is gone, counted exactly."""
     data = system.folder / "data"
     system.start("store")
-    _wait(system.store_ready, 60, "the store")
+    wait_for(system.store_ready, 60, "the store")
     first = _Source(system.hub_endpoint, period_s=0.01).start()
-    _wait(lambda: len(_indices(data)) >= 400, 60, "the first recorded chunks")
+    wait_for(lambda: len(_indices(data)) >= 400, 60, "the first recorded chunks")
     system.procs["store"].send_signal(signal.SIGKILL)
     assert system.stop("store") == -signal.SIGKILL
     first.close()  # acquire gone, its cache with it
@@ -466,9 +456,9 @@ def test_samples_no_cache_holds_are_counted_lost(system):
     second = _Source(system.hub_endpoint, first_index=resume, period_s=0.01).start()
     try:
         system.start("store")
-        _wait(lambda: any(h.counters.get("samples_lost") for h in health), 60, "the loss in Health")
+        wait_for(lambda: any(h.counters.get("samples_lost") for h in health), 60, "the loss in Health")
         second.stop()
-        _wait(lambda: set(_indices(data)) >= set(range(resume, second.next_index)), 60,
+        wait_for(lambda: set(_indices(data)) >= set(range(resume, second.next_index)), 60,
               "the second acquire's samples")
     finally:
         second.close()
@@ -499,7 +489,7 @@ def test_catch_up_asks_again_until_answered_and_delivers_the_answer_after_its_me
     later = catchup.want("k/@replay/*", 70)  # merged: asked once, from the earlier time
     catchup.start()
     try:
-        _wait(lambda: any(isinstance(g, store_service._Answered) for g in got), 10, "the answer")
+        wait_for(lambda: any(isinstance(g, store_service._Answered) for g in got), 10, "the answer")
     finally:
         stop.set()
         catchup.join(5)
