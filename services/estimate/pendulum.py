@@ -352,7 +352,10 @@ def fit_pendulum(
 
     For each grid frequency and step phase the model force is ``M (1 + s r(t))``; with the
     amplitude free this is linear in ``(M, M s)`` and solved in closed form, otherwise ``s = 1``
-    and it is linear in ``M``. The best (least squares) grid point is returned.
+    and it is linear in ``M``. The best (least squares) grid point is returned; with the amplitude
+    free, a grid point whose fitted oscillation would swing wider than the samples do is replaced
+    by the plain mean (no oscillation), and so is one that puts the mass outside the samples'
+    range.
 
     The faithful model's oscillation is a few kg while measured ones are tens (see the module
     docstring), so by default the amplitude is free: the thesis adjusted its parameters to the
@@ -381,6 +384,8 @@ def fit_pendulum(
     best: PendulumFit | None = None
     phases = np.arange(n_phase) / n_phase
     span = max(float(t[-1] - t[0]), 1e-3)
+    y_lo, y_hi = float(y.min()), float(y.max())
+    y_span = y_hi - y_lo
     # Scan the step frequency (w / pi, Hz) finely enough that the phase slips by under 1/8 of a
     # step over the interval; the shape is the grid's nearest in log frequency (it changes
     # slowly with w, while the fit is very sensitive to the frequency itself).
@@ -402,6 +407,11 @@ def fit_pendulum(
             ok = det > 1e-12 * n * n
             a = np.where(ok, (srr * sy - sr * sry) / np.where(ok, det, 1.0), sy / n)
             b = np.where(ok, (n * sry - sr * sy) / np.where(ok, det, 1.0), 0.0)
+            # The model may not swing wider than the force does, nor put the mass outside the
+            # samples: on a short interval a large b fits the swing's slope and extrapolates the
+            # level a = M (r = 0) far outside them.
+            wide = (np.abs(b) * np.ptp(r, axis=1) > y_span) | (a < y_lo) | (a > y_hi)
+            a, b = np.where(wide, sy / n, a), np.where(wide, 0.0, b)
             pred = a[:, None] + b[:, None] * r
         else:
             base = 1.0 + r

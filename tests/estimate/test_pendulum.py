@@ -79,3 +79,27 @@ def test_params_validated():
     with pytest.raises(ValueError, match="bar_fraction"):
         PendulumParams(bar_fraction=1.5)
     assert PendulumParams(total_mass_kg=700.0).bar_mass_kg == pytest.approx(56.0)
+
+
+def test_fitted_mass_stays_within_the_samples_on_short_crossings():
+    """Short crowded stretches at 50 Hz once gave 1.2-1.5 t for a 650 kg cow (free amplitude)."""
+    from services.acquire.simulator import SimParams, simulate_session
+    from services.estimate.weigh import weigh
+    from services.evaluation import REFERENCE_SPREAD, _segment, make_herd
+    from shared.config import Settings
+
+    seed = 1  # a development seed; (group, repeat) below held such crossings
+    herd = make_herd(seed, 54)
+    rng = np.random.default_rng([seed, 11])
+    refs = {t: kg * (1 + REFERENCE_SPREAD * rng.standard_normal()) for t, kg in herd}
+    weighed = 0
+    for g, rep in ((2, 1), (4, 0)):
+        sess = simulate_session(seed * 1000 + g * 10 + rep, n_cows=6, params=SimParams(rate_hz=50.0),
+                                herd=herd[g * 6:(g + 1) * 6])
+        for c in _segment(sess, refs, Settings()):
+            x = np.asarray(c.samples_kg)
+            est = weigh(x, c.rate_hz, c.status, "pendulum")
+            if est.weight_kg is not None:
+                weighed += 1
+                assert x.min() <= est.weight_kg <= x.max(), (c.tag, est.weight_kg, x.min(), x.max())
+    assert weighed >= 6
