@@ -14,11 +14,11 @@ from services.store.db import Database
 from services.store.pg import TempPostgres
 from shared import bus
 from shared import messages as m
-from tests.store.test_store_service import WEIGHTS, _System, _wait
+from tests.store.test_store_service import WEIGHTS, _System
 
 cli = main
 
-from conftest import KFINO  # noqa: E402
+from conftest import KFINO, wait_for  # noqa: E402
 
 DAY = 86400
 #: Simulator and replay speed of the replay test (see the report on --max).
@@ -179,7 +179,7 @@ def test_replay_gives_the_live_weights(system):
         weights.clear()
         for name in ("store", "segment", "estimate"):
             system.start(name, data_dir=data_dir)
-        _wait(system.store_ready, 60, "the store")
+        wait_for(system.store_ready, 60, "the store")
         src = system.start(*source_args, data_dir=data_dir)
         assert src.wait(120) == 0, system.log(source_args[0])
 
@@ -190,7 +190,7 @@ def test_replay_gives_the_live_weights(system):
             finally:
                 db.close()
 
-        _wait(lambda: weights and len(stored()) == len(weights) and len(weights) >= cows - 1, 60,
+        wait_for(lambda: weights and len(stored()) == len(weights) and len(weights) >= cows - 1, 60,
               f"the weights of {data_dir.name}")
         for name in ("estimate", "segment", "store"):
             assert system.stop(name) == 0, system.log(name)
