@@ -265,7 +265,7 @@ def process_events(events: Iterable[RawEvent], settings: Settings,
     method = resolve_method(settings.estimate.method)
     use_models(settings.estimate.models_dir)
     s = settings.segment
-    stream = SegmentStream(s.min_alone_s, s.long_crossing_s, reference_weight)
+    stream = SegmentStream(s.min_alone_s, s.long_crossing_s, reference_weight, trace=False)
 
     def weighed(found: list[Crossing]) -> Iterator[ProcessedCrossing]:
         for c in found:

@@ -422,6 +422,42 @@ class _Episode:
     sec_read: int | None = None  # index of the section cow's own (first) tag read
 
 
+@dataclass
+class _Run:
+    """A run of finite samples: its on-demand detector and where its input starts."""
+
+    det: SlidingDftMagnitude | MeanShiftDetector
+    r0: int | None = None  # aligned index of the detector's first input (first full filter window)
+    f_end: int = 0  # aligned filtered values are known up to here (exclusive)
+    q_next: int = 0  # next input the run's own detector takes
+    done: list[list[int]] = field(default_factory=list)  # inputs computed: disjoint [a, b), sorted
+
+    def missing(self, a: int, b: int) -> list[tuple[int, int]]:
+        """The parts of inputs ``[a, b)`` not computed yet."""
+        out, pos = [], a
+        for d0, d1 in self.done:
+            if d1 <= pos:
+                continue
+            if d0 >= b:
+                break
+            if d0 > pos:
+                out.append((pos, d0))
+            pos = max(pos, d1)
+        if pos < b:
+            out.append((pos, b))
+        return out
+
+    def add_done(self, a: int, b: int) -> None:
+        """Note inputs ``[a, b)`` as computed (merged with their neighbours)."""
+        merged: list[list[int]] = []
+        for d in sorted([*self.done, [a, b]]):
+            if merged and d[0] <= merged[-1][1]:
+                merged[-1][1] = max(merged[-1][1], d[1])
+            else:
+                merged.append(list(d))
+        self.done = merged
+
+
 class Segmenter:
     """Streaming chapter-5 segmenter: samples and tag reads in, crossings out.
 
@@ -432,6 +468,9 @@ class Segmenter:
     reference_weight : callable
         ``tag -> kg or None``: the cow's previously measured weight (asked once per
         section when it is closed).
+    trace : bool, default True
+        Keep the detector trace for :meth:`drain_trace`. Without it the detector is computed
+        only around the sections (the same values), so the empty platform costs it nothing.
 
     Notes
     -----
@@ -445,16 +484,20 @@ class Segmenter:
         self,
         params: SegmenterParams,
         reference_weight: Callable[[str], float | None] = lambda tag: None,
+        trace: bool = True,
     ) -> None:
         self.params = p = params
+        self.trace = trace
         self.reference_weight = reference_weight
         self.cost = WholeCowCost(params)
         self._lf = window_samples(p.rate_hz, p.filter_window_s)
         self._ld = window_samples(p.rate_hz, p.detector_s)
         self._filt = ZeroFrequencyFilter(self._lf)
-        self._det: SlidingDftMagnitude | MeanShiftDetector = (
-            SlidingDftMagnitude(self._ld) if p.search == "dft" else MeanShiftDetector(self._ld))
+        self._det: SlidingDftMagnitude | MeanShiftDetector = self._new_detector()
         self._df, self._dd = self._filt.delay, self._det.delay
+        # the detector runs on demand, per run of finite samples (see _detect)
+        self._runs: list[_Run] = []
+        self._det_back = self._det.block + self._ld
         self._hold = max(1, int(round(p.empty_hold_s * p.rate_hz)))
         self._guard = int(round(p.edge_guard_s * p.rate_hz))
         self._slow = int(round(p.slow_s * p.rate_hz))
@@ -640,7 +683,7 @@ class Segmenter:
             for k, c0 in enumerate(cuts):
                 if starts[c0]:
                     self._filt.reset()
-                    self._det.reset()
+                    self._runs.append(_Run(self._new_detector()))
                 self._filter_run(i0 + c0, x[c0 : cuts[k + 1] if k + 1 < len(cuts) else b])
         self._run_active = bool(finite[-1])
 
@@ -653,11 +696,53 @@ class Segmenter:
             return
         k = int(np.argmax(full))
         y = y[k:]
-        a = i0 + k - self._df - self._base
-        self._f[a : a + y.size] = y
-        dv = self._det.update(y)
-        ok = np.flatnonzero(~np.isnan(dv))  # NaN: the detector's warm-up, before the run's start
-        self._d[a - self._dd + ok] = dv[ok]
+        a = i0 + k - self._df
+        self._f[a - self._base : a - self._base + y.size] = y
+        run = self._runs[-1]
+        if run.r0 is None:
+            run.r0 = a
+        run.f_end = a + y.size
+
+    def _new_detector(self) -> SlidingDftMagnitude | MeanShiftDetector:
+        p = self.params
+        return SlidingDftMagnitude(self._ld) if p.search == "dft" else MeanShiftDetector(self._ld)
+
+    def _detect(self, lo: int, hi: int) -> None:
+        """Make the detector values of aligned samples ``[lo, hi)`` known (where they exist).
+
+        The detector's input is the filtered load of its run from the run's first full filter
+        window on; input ``q`` of a run gives the value of aligned sample ``r0 + q - delay``.
+        What follows the values computed so far continues the run's detector; a stretch anywhere
+        else is computed by a fresh detector that jumps to a block start at least ``L`` inputs
+        before it, which gives exactly the values of the uninterrupted detector
+        (:meth:`SlidingDftMagnitude.jump`). So a value does not depend on what was asked
+        before, and the empty platform between milkings costs the detector nothing unless the
+        trace is wanted.
+        """
+        dd, L = self._dd, self._ld
+        for run in reversed(self._runs):
+            if run.r0 is None:
+                continue
+            if run.f_end - dd <= lo:
+                break  # this run, and those before it, end before lo
+            q_lo = max(0, lo + dd - run.r0)
+            q_hi = min(run.f_end - run.r0, hi + dd - run.r0)
+            for m0, m1 in run.missing(q_lo, q_hi):
+                if m0 == run.q_next:
+                    det, start = run.det, m0
+                    run.q_next = m1
+                else:
+                    det = self._new_detector()
+                    start = max(0, (m0 - L) // det.block * det.block)
+                    if start:
+                        det.jump(start)
+                y = self._f[run.r0 + start - self._base : run.r0 + m1 - self._base]
+                dv = det.update(y)[m0 - start :]
+                ok = np.flatnonzero(~np.isnan(dv))  # NaN: warm-up, before the run's start
+                self._d[run.r0 - dd - self._base + m0 + ok] = dv[ok]
+                run.add_done(m0, m1)
+            if run.r0 - dd <= lo:
+                break
 
     def _occ_frontier(self) -> int:
         """Aligned indices below this have final filtered values."""
@@ -826,7 +911,11 @@ class Segmenter:
     def _emit_trace(self) -> None:
         stop = self._det_frontier()
         j0 = max(self._trace_next, self._base)
+        if not self.trace:
+            self._trace_next = max(self._trace_next, stop)
+            return
         if stop > j0:
+            self._detect(j0, stop)
             sl = slice(j0 - self._base, stop - self._base)
             zero = np.full(stop - j0, self._zero)
             for ep in self._episodes:
@@ -857,7 +946,8 @@ class Segmenter:
     def _trim(self) -> None:
         keep = min((min(ep.sec_start, ep.sec_cut) for ep in self._episodes),
                    default=self._occ_next)
-        keep = min(keep, self._occ_next, self._trace_next) - self._pad - 1
+        # a fresh detector starts up to a block and a window before the stretch it computes
+        keep = min(keep, self._occ_next, self._trace_next) - self._pad - 1 - self._det_back
         if self._tags:
             keep = min(keep, self._index_at(self._tags[0][0] - self._early_ns) - self._pad - 1)
         drop = keep - self._base
@@ -865,6 +955,10 @@ class Segmenter:
             self._base += drop
             self._off += drop
             self._view()
+            self._runs = [r for r in self._runs if r.r0 is None or r.f_end > self._base] or self._runs[-1:]
+            for r in self._runs:  # what was computed before the kept samples is not asked again
+                if r.r0 is not None:
+                    r.done = [d for d in r.done if r.r0 + d[1] > self._base] or r.done[-1:]
 
     # ---------------------------------------------------------- analysis
     def _decide(self, ep: _Episode, b: int, right_kind: str, ref: float | None,
@@ -1154,6 +1248,7 @@ class Segmenter:
                      ) -> tuple[list[Subsection], list[int], float]:
         p = self.params
         f = np.array(self._f[lo - self._base : hi - self._base]) - ep.zero_kg
+        self._detect(lo, hi)
         d = np.array(self._d[lo - self._base : hi - self._base])
         finite = f[np.isfinite(f)]
         level = float(np.percentile(finite, 90)) if finite.size else 0.0

@@ -87,6 +87,23 @@ class SlidingDftMagnitude:
         """Forget all past samples; the next ``L - 1`` outputs are NaN (warm-up)."""
         self._sum.reset()
 
+    @property
+    def block(self) -> int:
+        """Samples per summation block: :meth:`jump` goes to a multiple of it."""
+        return self._sum.block
+
+    def jump(self, count: int) -> None:
+        """Start again as if ``count`` samples (a multiple of :attr:`block`) had been fed.
+
+        The outputs from the ``L``-th sample after the jump on are exactly those of the
+        uninterrupted stream (a window reaches back at most into the block before its own);
+        the first ``L`` are not, and are for the caller to drop.
+        """
+        if count % self.block:
+            raise ValueError(f"count must be a multiple of {self.block}, got {count}")
+        self._sum.reset()
+        self._sum.count = count
+
     def update(self, x_chunk: np.ndarray) -> np.ndarray:
         """Feed samples, get the detector values.
 
@@ -314,6 +331,18 @@ class MeanShiftDetector:
         """Forget all past samples; the next ``L - 1`` outputs are NaN (warm-up)."""
         self._sum.reset()
         self._recent = np.zeros(0)  # sums of h ending at the last h + 1 samples
+
+    @property
+    def block(self) -> int:
+        """Samples per summation block: :meth:`jump` goes to a multiple of it."""
+        return self._sum.block
+
+    def jump(self, count: int) -> None:
+        """As :meth:`SlidingDftMagnitude.jump`: the first ``L`` outputs after it are to be dropped."""
+        if count % self.block:
+            raise ValueError(f"count must be a multiple of {self.block}, got {count}")
+        self.reset()
+        self._sum.count = count
 
     def update(self, x_chunk: np.ndarray) -> np.ndarray:
         """Feed samples, get the detector values (NaN in warm-up), shape as input."""

@@ -23,13 +23,16 @@ class SegmentStream:
         See :class:`SegmenterParams`.
     reference_weight : callable
         ``tag -> kg or None``: the cow's weight known from earlier days.
+    trace : bool
+        Keep the detector trace (the live service publishes it; ``process`` does not).
     """
 
     def __init__(self, min_alone_s: float, long_crossing_s: float,
-                 reference_weight: Callable[[str], float | None]) -> None:
+                 reference_weight: Callable[[str], float | None], trace: bool = True) -> None:
         self._min_alone_s = min_alone_s
         self._long_crossing_s = long_crossing_s
         self._reference = reference_weight
+        self._trace = trace
         self.segmenter: Segmenter | None = None
         self._pending: list[tuple[int, str]] = []
 
@@ -39,7 +42,7 @@ class SegmentStream:
         if self.segmenter is None:
             params = SegmenterParams(rate_hz=rate_hz, min_alone_s=self._min_alone_s,
                                      long_crossing_s=self._long_crossing_s)
-            self.segmenter = Segmenter(params, self._reference)
+            self.segmenter = Segmenter(params, self._reference, trace=self._trace)
             for t, tag in self._pending:
                 out += self.segmenter.add_tag(t, tag)
             self._pending.clear()

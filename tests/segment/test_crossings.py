@@ -341,6 +341,50 @@ def test_simulator_session_chunk_invariance_and_quality():
     assert whole
 
 
+def test_detector_on_demand_gives_the_crossings_of_the_full_trace(monkeypatch):
+    """Without the trace the detector jumps over the empty platform: the same values, so the same crossings."""
+    from services.acquire import simulator as sim
+    from services.segment import detector
+
+    rate, rng = 100.0, np.random.default_rng(3)
+    force, tags, off = [], [], 0
+    for k in range(3):  # three milkings with a minute of empty platform between them
+        s = sim.simulate_session(40 + k, n_cows=5)
+        gap = rng.normal(0.0, 0.3, int(60 * rate))
+        force += [gap, s.force_kg]
+        off += gap.size
+        tags += [(T0 + int(round((off / rate + x) * 1e9)), tag) for x, tag in zip(s.tag_t_s, s.tag_ids,
+                                                                               strict=True)]
+        off += s.force_kg.size
+    f = np.concatenate(force)
+    t = T0 + np.round(np.arange(f.size) * 1e7).astype(np.int64)
+    jumps = []
+    real_jump = detector.SlidingDftMagnitude.jump
+    monkeypatch.setattr(detector.SlidingDftMagnitude, "jump",
+                        lambda self, count: (jumps.append(count), real_jump(self, count))[1])
+
+    def go(trace, cuts):
+        seg = Segmenter(SegmenterParams(rate_hz=rate, trace_max_s=1e6), lambda tag: 650.0, trace=trace)
+        out = [c for tt, tag in tags for c in seg.add_tag(tt, tag)]
+        for a, b in zip([0, *cuts], [*cuts, t.size], strict=False):
+            out += seg.add_samples(t[a:b], f[a:b])
+        return [_key(c) for c in out + seg.flush()], seg
+
+    full, seq = go(True, [])
+    assert not jumps and len(full) >= 12
+    on_demand, lazy = go(False, sorted(rng.integers(0, t.size, 30).tolist()))
+    assert jumps, "the detector never skipped the empty platform"
+    assert on_demand == full
+    # any stretch asked for afterwards has exactly the values the detector gave in sequence
+    _, _, d_seq = seq.drain_trace()
+    j0 = seq._n - d_seq.size  # the trace's first aligned sample
+    for lo in sorted(rng.integers(lazy._base + 600, lazy._n - 2000, 25).tolist()):
+        hi = lo + int(rng.integers(1, 1500))
+        lazy._detect(lo, hi)
+        got = lazy._d[lo - lazy._base : hi - lazy._base]
+        assert np.array_equal(got, d_seq[lo - j0 : hi - j0], equal_nan=True), (lo, hi)
+
+
 def test_memory_is_bounded_on_a_long_stream():
     sc = Scene(1200, seed=14)
     for k in range(40):
