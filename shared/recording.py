@@ -14,7 +14,6 @@ A crash must lose at most about one second: the recorder closes the open chunk e
 from __future__ import annotations
 
 import logging
-import operator
 import struct
 import time
 from collections.abc import Callable, Iterator
@@ -490,11 +489,17 @@ def raw_inputs(path: str | Path, report: ReadReport | None = None, arrays: bool 
     held as arrays takes a fraction of the memory of the decoded lists).
     """
     report = report if report is not None else ReadReport()
-    items: list[tuple[int, int, m.SampleBatch | SampleArrays | m.TagRead]] = []
+    # Kept apart in flat lists (time keys, arrays, rates), not as a tuple per message: a day holds
+    # 86,400 batches, and tuples would be objects the cyclic garbage collector walks again and
+    # again (a tenth of a day's process time); ints, floats and arrays are not.
+    keys: list[int] = []
+    held: list[m.SampleBatch | m.TagRead | np.ndarray | None] = []  # the message, or a batch's times
+    forces: list[np.ndarray | None] = []
+    rates: list[float] = []
     scale = None
     others = 0
     kinds: dict[tuple[str, str], type[m.Message] | None] = {}  # None: not input, passed over
-    for n, rec in enumerate(read_records(path, report=report)):
+    for rec in read_records(path, report=report):
         key = (rec.schema, rec.message_encoding)
         if key not in kinds:
             if rec.schema not in m.BY_SCHEMA or rec.message_encoding != m.MESSAGE_ENCODING:
@@ -519,15 +524,25 @@ def raw_inputs(path: str | Path, report: ReadReport | None = None, arrays: bool 
             others += 1
             continue
         if kind is m.TagRead:
-            items.append((msg.t_ns, n, msg))
+            keys.append(msg.t_ns)
         elif msg.sample_t_ns:
-            item: m.SampleBatch | SampleArrays = msg
+            keys.append(msg.sample_t_ns[-1])
             if arrays:
-                item = SampleArrays(msg.scale, msg.rate_hz, np.array(msg.sample_t_ns, np.int64),
-                                    np.array(msg.force_kg, np.float64))
-            items.append((msg.sample_t_ns[-1], n, item))
+                held.append(np.array(msg.sample_t_ns, np.int64))
+                forces.append(np.array(msg.force_kg, np.float64))
+                rates.append(msg.rate_hz)
+                continue
+        else:
+            continue
+        held.append(msg)
+        forces.append(None)
+        rates.append(0.0)
     if others:
         log.warning("%d messages of other scales than %s were not processed", others, scale)
-    items.sort(key=operator.itemgetter(0, 1))  # time, then file order
-    for _, _, item in items:
-        yield item
+    try:  # time, then file order
+        order = np.argsort(np.array(keys, dtype=np.int64), kind="stable").tolist()
+    except OverflowError:  # a time beyond int64 in a damaged or foreign file
+        order = sorted(range(len(keys)), key=keys.__getitem__)
+    for i in order:
+        x = forces[i]
+        yield held[i] if x is None else SampleArrays(scale, rates[i], held[i], x)  # type: ignore[arg-type]

@@ -143,3 +143,23 @@ def test_rotation_by_size_and_time(tmp_path):
     seqs = [r.decode().seq for f in rec.files for r in read_records(f)]
     assert seqs == list(range(41))
     assert all(os.path.getsize(f) > 0 for f in rec.files)
+
+
+def test_raw_inputs_order_by_time_also_with_a_time_beyond_int64(tmp_path):
+    from shared.recording import SampleArrays, raw_inputs
+
+    path = tmp_path / "odd.mcap"
+    tags = KEYS["tags"].expr("hof", "w1")
+    with McapWriter(path) as w:
+        odd = m.TagRead(seq=0, t_ns=2**70, scale="w1", tag="982000000000009")  # its MCAP times are sane
+        w.write(tags, odd.SCHEMA, m.encode(odd), 5, 5, 0)
+        for i in (3, 1, 2):
+            w.write_message(TOPIC, _batch(i))
+        w.write_message(tags, m.TagRead(seq=1, t_ns=_batch(2).t_ns, scale="w1", tag="982000000000001"))
+    for arrays in (False, True):
+        got = list(raw_inputs(path, arrays=arrays))
+        b = "SampleArrays" if arrays else "SampleBatch"
+        assert [type(g).__name__ for g in got] == [b, "TagRead", b, b, "TagRead"]
+        firsts = [int(g.t_ns[0]) if isinstance(g, SampleArrays) else g.t_ns for g in got]
+        assert firsts[:4] == [_batch(1).t_ns, _batch(2).t_ns, _batch(2).t_ns, _batch(3).t_ns]
+        assert got[-1].t_ns == 2**70
