@@ -56,11 +56,12 @@ def _child(parent_pid: int, name: str) -> psutil.Process | None:
 class _Up:
     """``walkweigh up`` as a child process; its weights collected as they are printed."""
 
-    def __init__(self, folder: Path, hub: str, *extra: str) -> None:
+    def __init__(self, folder: Path, hub: str, *extra: str, speed: float = 20, groups: int = 1,
+                 seed: int = SEED, cows: int = COWS) -> None:
         self.data = folder / "data"
         self.err_path = folder / "up.err"
-        argv = [sys.executable, "-m", "services.cli", "up", "--speed", "20", "--seed", str(SEED),
-                "--groups", "1", "--cows", str(COWS), "--json", "--duration", "240",
+        argv = [sys.executable, "-m", "services.cli", "up", "--speed", str(speed), "--seed", str(seed),
+                "--groups", str(groups), "--cows", str(cows), "--json", "--duration", "240",
                 "--hub", hub, "--data-dir", str(self.data), *extra]
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         self._err = open(self.err_path, "w")  # noqa: SIM115 - closed in wait()

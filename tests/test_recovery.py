@@ -10,17 +10,8 @@ bounds only, never assertions on how long something took.
 
 from __future__ import annotations
 
-import json
-import os
-import signal
-import sqlite3
-import subprocess
-import sys
-import threading
 from collections import Counter
-from pathlib import Path
 
-import psutil
 import pytest
 from conftest import wait_for
 
@@ -32,86 +23,16 @@ from shared import messages as m
 from shared.config import Settings
 from shared.keys import KEYS
 from shared.recording import read_records
+from tests.test_faults import _Up, _weighings
 
-ROOT = Path(__file__).resolve().parents[1]
 # Three milkings of 8 cows, 240 simulated seconds: at --speed 20 about 12 s, so a service that
 # is killed at the first weight is down (backoff, start-up) while several crossings close.
 SEED, COWS, GROUPS, SPEED = 11, 8, 3, 20
 
 
-def _child(parent_pid: int, name: str) -> psutil.Process | None:
-    """The live child process ``python -m services.<name>`` of ``parent_pid``."""
-    try:
-        kids = psutil.Process(parent_pid).children()
-    except psutil.Error:
-        return None
-    for p in kids:
-        try:
-            if f"services.{name}" in p.cmdline() and p.status() != psutil.STATUS_ZOMBIE:
-                return p
-        except psutil.Error:
-            continue
-    return None
-
-
-class _Up:
-    """``walkweigh up`` as a child process; its printed weights collected as they come."""
-
-    def __init__(self, folder: Path, hub: str) -> None:
-        self.data = folder / "data"
-        self.err_path = folder / "up.err"
-        argv = [sys.executable, "-m", "services.cli", "up", "--speed", str(SPEED), "--seed", str(SEED),
-                "--groups", str(GROUPS), "--cows", str(COWS), "--json", "--duration", "240",
-                "--hub", hub, "--data-dir", str(self.data)]
-        self._err = open(self.err_path, "w")  # noqa: SIM115 - closed in wait()
-        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=self._err, text=True,
-                                     stdin=subprocess.DEVNULL, cwd=ROOT,
-                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        self.printed: list[dict] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            if line.startswith("{"):
-                self.printed.append(json.loads(line))
-
-    def wait(self, timeout_s: float = 300.0) -> int:
-        try:
-            rc = self.proc.wait(timeout_s)
-        finally:
-            if self.proc.poll() is None:
-                self.proc.kill()
-                self.proc.wait()
-            self._reader.join(10)
-            self._err.close()
-        return rc
-
-    def log(self) -> str:
-        return self.err_path.read_text()
-
-    def kill_child(self, name: str) -> None:
-        """SIGKILL the service ``name`` and wait until up has started a new one."""
-        p = _child(self.proc.pid, name)
-        assert p is not None, f"no {name} child of up:\n{self.log()[-3000:]}"
-        os.kill(p.pid, signal.SIGKILL)
-        wait_for(lambda: (c := _child(self.proc.pid, name)) is not None and c.pid != p.pid, 60,
-              f"up to restart {name}")
-
-
-def _weighings(data: Path) -> list[tuple]:
-    con = sqlite3.connect(data / "walkweigh.sqlite")
-    try:
-        return con.execute("SELECT tag, t_ns, crossing_index, weight_kg, status FROM weighings "
-                           "ORDER BY t_ns").fetchall()
-    finally:
-        con.close()
-
-
 @pytest.mark.parametrize("victim", ["segment", "estimate"])
 def test_kill_9_and_restart_every_crossing_gets_one_weight(tmp_path, hub_endpoint, victim):
-    up = _Up(tmp_path, hub_endpoint)
+    up = _Up(tmp_path, hub_endpoint, speed=SPEED, groups=GROUPS, seed=SEED, cows=COWS)
     try:
         # Mid-session: the first weight is out, most crossings are still to come.
         wait_for(lambda: len(up.printed) >= 1 or up.proc.poll() is not None, 120, "the first weight")
