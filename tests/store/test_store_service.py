@@ -6,6 +6,7 @@ services as ``python -m services.<name>`` child processes, as ``walkweigh up`` d
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -150,14 +151,9 @@ def database(request, tmp_path):
         yield pg.fresh_database("store")
 
 
-def test_queries_history_herd_and_unknown_tag(tmp_path, hub_endpoint, database):
-    data = tmp_path / "data"
-    db = Database(database)
-    import_weighings(db, str(KFINO / "spring1.csv"), "IDE", "Poids", "Day")
-    db.set_reference("982000000000002", 655.0)
-    ewe = "250016286863027"
-    want = history_message(cow_report(db, ewe), 0)
-    db.close()
+@contextlib.contextmanager
+def _store_in_thread(hub_endpoint: str, data: Path, database: str):
+    """A router hub and the store's main loop in a thread of this process; yields the hub's session."""
     hub = bus.open_session(BusSettings(mode="router", listen=(hub_endpoint,), connect=()))
     store_session = bus.open_session(BusSettings(connect=(hub_endpoint,)))
     settings = Settings(bus=BusSettings(connect=(hub_endpoint,)),
@@ -166,6 +162,23 @@ def test_queries_history_herd_and_unknown_tag(tmp_path, hub_endpoint, database):
     thread = threading.Thread(target=store_service.main, args=(store_session, settings, stop))
     thread.start()
     try:
+        yield hub
+    finally:
+        stop.set()
+        thread.join(30)
+        store_session.close()
+        hub.close()
+
+
+def test_queries_history_herd_and_unknown_tag(tmp_path, hub_endpoint, database):
+    data = tmp_path / "data"
+    db = Database(database)
+    import_weighings(db, str(KFINO / "spring1.csv"), "IDE", "Poids", "Day")
+    db.set_reference("982000000000002", 655.0)
+    ewe = "250016286863027"
+    want = history_message(cow_report(db, ewe), 0)
+    db.close()
+    with _store_in_thread(hub_endpoint, data, database) as hub:
         herd_key = KEYS["herd_latest"].expr(FARM)
         wait_for(lambda: bus.query(hub, herd_key, m.HerdLatest, 0.5) is not None, 30, "the store")
         herd = bus.query(hub, herd_key, m.HerdLatest, 10.0)
@@ -188,11 +201,6 @@ def test_queries_history_herd_and_unknown_tag(tmp_path, hub_endpoint, database):
 
         wait_for(updated, 30, "the new weighing in the history")
         pub.undeclare()
-    finally:
-        stop.set()
-        thread.join(30)
-        store_session.close()
-        hub.close()
     db = Database(database)
     assert [w.weight_kg for w in db.weighings(source="live")] == [70.0]
     db.close()
@@ -201,20 +209,13 @@ def test_queries_history_herd_and_unknown_tag(tmp_path, hub_endpoint, database):
 def test_a_weight_published_again_by_a_restarted_estimate_is_recorded_once(tmp_path, hub_endpoint, database):
     """A restarted estimate weighs a crossing again under a new sequence number: the same weight."""
     data = tmp_path / "data"
-    hub = bus.open_session(BusSettings(mode="router", listen=(hub_endpoint,), connect=()))
-    store_session = bus.open_session(BusSettings(connect=(hub_endpoint,)))
-    settings = Settings(bus=BusSettings(connect=(hub_endpoint,)),
-                        store=StoreSettings(data_dir=str(data), database=database))
-    stop = threading.Event()
-    thread = threading.Thread(target=store_service.main, args=(store_session, settings, stop))
-    thread.start()
     t = time.time_ns()
     weights = [m.Weight(seq=seq, t_ns=t + 10**9 * index, scale=SCALE, crossing_index=index,
                         tag="982000000000001", weight_kg=650.0 + index, uncertainty_kg=1.0,
                         status="ok", method="cycles")
                # a restart after two weights, the cache starting at crossing 1: seq starts again
                for seq, index in ((0, 0), (1, 1), (0, 1), (1, 2))]
-    try:
+    with _store_in_thread(hub_endpoint, data, database) as hub:
         wait_for(lambda: bus.query(hub, KEYS["herd_latest"].expr(FARM), m.HerdLatest, 0.5) is not None,
               30, "the store")
         pub = bus.Publisher(hub, WEIGHTS)
@@ -223,11 +224,6 @@ def test_a_weight_published_again_by_a_restarted_estimate_is_recorded_once(tmp_p
         wait_for(lambda: len(Database(database).weighings(source="live")) == 3, 30, "three weighings")
         time.sleep(1.0)  # anything doubled would arrive by now
         pub.undeclare()
-    finally:
-        stop.set()
-        thread.join(30)
-        store_session.close()
-        hub.close()
     recorded = _records(data, WEIGHTS)
     assert sorted((w.crossing_index, w.weight_kg) for w in recorded) == [(0, 650.0), (1, 651.0), (2, 652.0)]
     assert len(Database(database).weighings(source="live")) == 3
