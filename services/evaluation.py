@@ -9,6 +9,12 @@ Protocol (thesis §7.5): 54 cows in 9 groups of 6; each group leaves the parlour
 and average (APE) absolute percentage error over the weighed crossings, as in Tables 7.3/7.4.
 Besides: how many crossings that can be weighed (alone with four legs >= ``min_alone_s``) got
 a weight, and whether any that cannot got one; single vs crowded and fast vs slow splits.
+
+Every weight is also given to a pass by time, not only by tag: to the cow whose alone
+stretch its chosen interval overlaps most (else the cow on the platform at its middle). So a
+pass whose tag read was missed but that was weighed (``tag`` null, as ``walkweigh process``
+writes it) counts as weighed-without-tag, and a weight whose tag is not the cow it was taken
+from counts as a wrong cow -- the error that costs a farmer most.
 """
 
 from __future__ import annotations
@@ -52,6 +58,7 @@ class _Row:
     never_alone: bool
     read: bool = True  # the reader reported her tag at least once during the pass
     estimates: dict[str, float | None] = field(default_factory=dict)
+    untagged: dict[str, float] = field(default_factory=dict)  # weights of her pass without a tag
 
 
 def _segment(sess, refs: Mapping[str, float], settings: Settings) -> list[Crossing]:
@@ -70,6 +77,17 @@ def _weighable(c: CowTruth, min_alone_s: float) -> bool:
     return any(b - a >= min_alone_s for a, b in c.alone_full_s)
 
 
+def _owner(cows: Sequence[CowTruth], a_s: float, b_s: float) -> int | None:
+    """Index of the cow a weight over ``[a_s, b_s)`` (s from sample 0) was taken from."""
+    overlap = [sum(max(0.0, min(b, b_s) - max(a, a_s)) for a, b in c.alone_full_s) for c in cows]
+    best = int(np.argmax(overlap)) if overlap else None
+    if best is not None and overlap[best] > 0:
+        return best
+    mid = (a_s + b_s) / 2
+    on = [i for i, c in enumerate(cows) if c.t_on_s <= mid <= c.t_off_s]
+    return on[0] if len(on) == 1 else None
+
+
 def run_protocol(seed: int, methods: Sequence[str], settings: Settings, params: SimParams,
                  groups: int = 9, cows_per_group: int = 6, repeats: int = 3) -> dict[str, object]:
     """Simulate the §7.5 protocol and weigh every crossing with every method.
@@ -77,20 +95,22 @@ def run_protocol(seed: int, methods: Sequence[str], settings: Settings, params: 
     Returns
     -------
     dict
-        ``rows`` (one per cow and pass), ``untagged`` (weights with no tag), ``wrong_cow``
-        (weights given to a tag that was not on the platform then) per method.
+        ``rows`` (one per cow and pass); per method ``untagged`` (weights with no tag) and
+        ``wrong_cow`` (weights with a tag, taken from another cow's pass).
     """
     herd = make_herd(seed, groups * cows_per_group)
     rng = np.random.default_rng([seed, 11])
     refs = {tag: kg * (1 + REFERENCE_SPREAD * rng.standard_normal()) for tag, kg in herd}
     rows: list[_Row] = []
     untagged = dict.fromkeys(methods, 0)
+    wrong_cow = dict.fromkeys(methods, 0)
     for g in range(groups):
         group = herd[g * cows_per_group:(g + 1) * cows_per_group]
         for rep in range(repeats):
             sess = simulate_session(seed * 1000 + g * 10 + rep, n_cows=cows_per_group,
                                     params=params, herd=group)
             by_tag = {}
+            first = len(rows)
             for cow in sess.cows:
                 row = _Row(g + 1, cow.tag, cow.weight_kg, cow.sequence is not None or cow.kind == "crowded",
                            cow.speed_m_s >= FAST_M_S, _weighable(cow, settings.segment.min_alone_s),
@@ -99,15 +119,21 @@ def run_protocol(seed: int, methods: Sequence[str], settings: Settings, params: 
                 by_tag.setdefault(cow.tag, row)
             for c in _segment(sess, refs, settings):
                 row = by_tag.get(c.tag) if c.tag else None
+                k = _owner(sess.cows, (c.t_start_ns - sess.t0_ns) / 1e9, (c.t_end_ns - sess.t0_ns) / 1e9)
+                owner = rows[first + k] if k is not None else None
                 for method in methods:
                     est = weigh(np.asarray(c.samples_kg), c.rate_hz, c.status, method)
                     if est.weight_kg is None:
                         continue
+                    if c.tag is not None and owner is not None and owner.tag != c.tag:
+                        wrong_cow[method] += 1
                     if row is None:
                         untagged[method] += 1
+                        if owner is not None and c.tag is None:
+                            owner.untagged.setdefault(method, est.weight_kg)
                     elif method not in row.estimates or row.estimates[method] is None:
                         row.estimates[method] = est.weight_kg
-    return {"rows": rows, "untagged": untagged}
+    return {"rows": rows, "untagged": untagged, "wrong_cow": wrong_cow}
 
 
 def _errors(rows: list[_Row], method: str) -> np.ndarray:
@@ -136,6 +162,9 @@ def score(result: dict[str, object], method: str, groups: int) -> dict[str, obje
         "all": _mpe_ape(allerr),
         "splits": splits,
         "weighed_of_weighable": (sum(r.estimates.get(method) is not None for r in weighable), len(weighable)),
+        # a weight for the pass, with her tag or, when her read was missed, with none
+        "weighed_of_weighable_any": (sum(r.estimates.get(method) is not None or method in r.untagged
+                                         for r in weighable), len(weighable)),
         # the same over the weighable passes whose tag was read (a pass with no read cannot
         # be given to a cow: segment never guesses the tag)
         "weighed_of_weighable_read": (sum(r.estimates.get(method) is not None for r in weighable if r.read),
@@ -146,6 +175,7 @@ def score(result: dict[str, object], method: str, groups: int) -> dict[str, obje
         "weighed_of_never_alone": (sum(r.estimates.get(method) is not None for r in rows if r.never_alone),
                                    sum(r.never_alone for r in rows)),
         "untagged_weights": result["untagged"][method],  # type: ignore[index]
+        "wrong_cow_weights": result["wrong_cow"][method],  # type: ignore[index]
         "passes": len(rows),
     }
 
@@ -161,6 +191,7 @@ def format_table(s: dict[str, object]) -> str:
         return f"{name:<9}" + "".join(f"{v:6.2f}" for v in vals) + f"{np.nanmean(vals):7.2f}"
 
     w, n = s["weighed_of_weighable"]
+    wa, _ = s["weighed_of_weighable_any"]
     wr, nr = s["weighed_of_weighable_read"]
     sw, sn = s["weighed_of_short"]
     uw, un = s["weighed_of_never_alone"]
@@ -170,9 +201,11 @@ def format_table(s: dict[str, object]) -> str:
         f"method {s['method']}: MPE/APE all {s['all'][0]:.2f} / {s['all'][1]:.3f} %",
         head, line("MPE [%]", mpe), line("APE [%]", ape),
         f"weighed {w}/{n} weighable passes ({100 * w / max(n, 1):.1f} %; {wr}/{nr} = "
-        f"{100 * wr / max(nr, 1):.1f} % of those whose tag was read), "
+        f"{100 * wr / max(nr, 1):.1f} % of those whose tag was read; {wa}/{n} = "
+        f"{100 * wa / max(n, 1):.1f} % with a weight, tagged or not), "
         f"{sw}/{sn} passes alone for less than that, {uw}/{un} passes never alone got a weight "
-        f"(must be 0), {s['untagged_weights']} weights without a tag",
+        f"(must be 0), {s['untagged_weights']} weights without a tag, "
+        f"{s['wrong_cow_weights']} given to the wrong cow",
         f"MPE/APE [%]: {split}",
     ])
 

@@ -2,7 +2,23 @@
 
 import json
 
+from services.acquire.simulator import CowTruth
 from services.cli import main
+from services.evaluation import _owner
+
+
+def _cow(tag, on, off, alone):
+    return CowTruth(tag=tag, weight_kg=600.0, t_on_s=on, t_off_s=off, alone_full_s=alone, kind="crowded",
+                    sequence=None, speed_m_s=0.5, tag_read_times_s=(on + 1,))
+
+
+def test_a_weight_belongs_to_the_pass_whose_alone_stretch_it_covers():
+    cows = [_cow("a", 0.0, 6.0, ((1.0, 3.0),)), _cow("b", 4.0, 10.0, ((6.0, 8.0),)), _cow("c", 12.0, 15.0, ())]
+    assert _owner(cows, 1.5, 2.5) == 0
+    assert _owner(cows, 2.8, 6.8) == 1, "the larger overlap with an alone stretch decides"
+    assert _owner(cows, 12.5, 13.5) == 2, "never alone: the one cow on the platform then"
+    assert _owner(cows, 4.2, 4.8) is None, "two cows on, neither alone: nobody's"
+    assert _owner(cows, 10.5, 11.5) is None
 
 
 def test_evaluate_prints_thesis_tables_and_scores_the_default(capsys):
@@ -16,6 +32,9 @@ def test_evaluate_prints_thesis_tables_and_scores_the_default(capsys):
     assert s["passes"] == 36
     weighed, weighable = s["weighed_of_weighable"]
     assert weighable > 0 and weighed / weighable > 0.8
+    any_weight, n = s["weighed_of_weighable_any"]
+    assert n == weighable and weighed <= any_weight <= weighable
+    assert s["wrong_cow_weights"] == 0, "a weight was given to a cow it was not taken from"
     assert s["weighed_of_never_alone"][0] == 0, "a cow never alone on the platform got a weight"
     mpe, ape = s["all"]
     assert ape < 1.0 and mpe < 10.0
