@@ -15,6 +15,7 @@ in as a mapping, never read at import.
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import types
 import typing
@@ -108,6 +109,10 @@ class AcquireSettings:
         Repeated reads of one tag within this window are folded into one.
     replay_file : str
         MCAP recording to publish again (source ``replay``).
+    linger_s : float
+        When the source ends, acquire waits up to this long, s, for a store that was seen during
+        the session to confirm it recorded every sample published (a store restarting then fetches
+        them from acquire's cache, which ends with the process); 0: do not wait.
     """
 
     source: str = "sim"
@@ -124,6 +129,7 @@ class AcquireSettings:
     rfid_baud: int = 9600
     tag_window_s: float = 2.0
     replay_file: str = ""
+    linger_s: float = 60.0
 
     def __post_init__(self) -> None:
         if self.source not in ("sim", "serial", "replay"):
@@ -134,6 +140,8 @@ class AcquireSettings:
             raise ValueError(f"acquire.batch_samples must be >= 1, not {self.batch_samples}")
         if self.sim_cows < 1 or self.sim_groups < 0:
             raise ValueError("acquire.sim_cows must be >= 1 and acquire.sim_groups >= 0")
+        if not (math.isfinite(self.linger_s) and self.linger_s >= 0):
+            raise ValueError(f"acquire.linger_s must be finite and >= 0, not {self.linger_s}")
 
 
 @dataclass(frozen=True)

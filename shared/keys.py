@@ -84,6 +84,8 @@ TOPOLOGY: tuple[Key, ...] = (
         ("view",), m.CowHistory),
     Key("herd_latest", "walkweigh/{farm}/herd/latest", Kind.QUERY, "store",
         ("view",), m.HerdLatest),
+    Key("recorded", "walkweigh/{farm}/{scale}/store/recorded", Kind.QUERY, "store",
+        ("acquire",), m.Recorded),
 )
 
 KEYS: dict[str, Key] = {k.name: k for k in TOPOLOGY}

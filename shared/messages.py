@@ -413,6 +413,29 @@ class HerdLatest(Message, frozen=True, kw_only=True):
     cows: list[CowLatest] = []
 
 
+class Recorded(Message, frozen=True, kw_only=True):
+    """Reply to a recorded-samples query: how far the store has recorded one scale's samples.
+
+    Acquire asks it before it ends its session (``acquire.linger_s``): what only its cache
+    holds would be lost with it.
+
+    Attributes
+    ----------
+    scale : str
+        Scale identifier.
+    samples_end : int or None
+        End (exclusive) of the sample indices recorded (``first_index`` + samples of the
+        furthest batch); ``None`` when none of this scale's samples has been recorded.
+    samples_missing : int
+        Samples below ``samples_end`` not recorded and still asked for (holes not settled).
+    """
+
+    SCHEMA: ClassVar[str] = "walkweigh.Recorded/1"
+    scale: str
+    samples_end: int | None = None
+    samples_missing: int = 0
+
+
 MESSAGE_TYPES: tuple[type[Message], ...] = (
     SampleBatch,
     TagRead,
@@ -423,6 +446,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     ReferenceWeight,
     CowHistory,
     HerdLatest,
+    Recorded,
 )
 BY_SCHEMA: dict[str, type[Message]] = {t.SCHEMA: t for t in MESSAGE_TYPES}
 

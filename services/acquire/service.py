@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from services.acquire import sources
+from shared import bus
 from shared import messages as m
 from shared.bus import Publisher
 from shared.config import Settings
@@ -82,6 +83,11 @@ class AcquirePublisher:
         if n < 0:
             raise ValueError(f"cannot skip a negative number of samples ({n})")
         self._index += n
+
+    @property
+    def index(self) -> int:
+        """End (exclusive) of the sample indices published (or skipped) so far."""
+        return self._index
 
     def wait_subscribers(self, timeout_s: float) -> bool:
         """Wait until samples and tags have subscribers (so the first crossing is not lost)."""
@@ -250,11 +256,101 @@ def main(session, settings: Settings, stop: threading.Event,
     elif timeline_file and events is None and settings.acquire.source != "serial" and math.isfinite(speed):
         src = _record_origin(src, speed, timeline_file)
     health.set("ok", f"source {settings.acquire.source}, speed {speed:g}x")
-    for ev in sources.paced(src, speed, stop):
-        pub.publish(ev)
-        health.tick()
+    watch = StoreWatch(session, KEYS["recorded"].expr(settings.bus.farm, settings.bus.scale), stop)
+    watch.start()
+    try:
+        for ev in sources.paced(src, speed, stop):
+            pub.publish(ev)
+            health.tick()
+        if not stop.is_set():
+            linger(watch, pub.index, settings.acquire.linger_s, stop, health)
+    finally:
+        watch.close()
     health.set("ok", "source finished" if not stop.is_set() else "stopped")
     return 0
+
+
+class StoreWatch:
+    """Asks the store, every ``period_s``, how far it has recorded this scale's samples.
+
+    A thread, so a store that is down (its query times out) never holds up publishing.
+    ``seen`` tells whether any store answered during the session; ``last`` is its latest answer.
+    """
+
+    def __init__(self, session, key: str, stop: threading.Event, period_s: float = 1.0) -> None:
+        self._session = session
+        self._key = key
+        self._stop = stop
+        self.period_s = period_s
+        self._closed = threading.Event()
+        self.seen = False
+        self.last: m.Recorded | None = None
+        self._fresh = threading.Condition()
+        self._thread = threading.Thread(target=self._run, name="acquire-store-watch", daemon=True)
+
+    def start(self) -> None:
+        """Start asking."""
+        self._thread.start()
+
+    def close(self) -> None:
+        """Stop asking (returns within about two periods)."""
+        self._closed.set()
+        with self._fresh:
+            self._fresh.notify_all()
+        self._thread.join(2 * self.period_s + 1.0)
+
+    def wait(self, timeout_s: float) -> m.Recorded | None:
+        """The next answer within ``timeout_s`` (None if the store did not answer)."""
+        with self._fresh:
+            before = self.last
+            self._fresh.wait_for(lambda: self.last is not before or self._closed.is_set(), timeout_s)
+            return self.last if self.last is not before else None
+
+    def _run(self) -> None:
+        while not (self._closed.is_set() or self._stop.is_set()):
+            started = time.monotonic()
+            reply = bus.query(self._session, self._key, m.Recorded, timeout_s=self.period_s)
+            if isinstance(reply, m.Recorded):
+                with self._fresh:
+                    self.seen, self.last = True, reply
+                    self._fresh.notify_all()
+            self._closed.wait(max(0.0, self.period_s - (time.monotonic() - started)))
+
+
+def linger(watch: StoreWatch, end: int, linger_s: float, stop: threading.Event, health: Health) -> bool:
+    """After the source ended: wait for the store to confirm samples ``[0, end)`` recorded.
+
+    Acquire's cache of what it published ends with the process: a store that is down (restarting)
+    at this moment fetches what it missed from that cache when it comes back, so acquire stays up,
+    answering, until the store says it has all (or ``linger_s`` passes, or ``stop``).  Only when a
+    store answered during the session: with none there is nobody to wait for.  Returns True when
+    confirmed; otherwise logs and counts (``samples_unconfirmed``) what may be lost.
+    """
+    if linger_s <= 0 or not watch.seen:
+        return False
+    deadline = time.monotonic() + linger_s
+    reply = watch.last
+    told = False
+    while not stop.is_set():
+        if (reply is not None and reply.samples_end is not None and reply.samples_end >= end
+                and reply.samples_missing == 0):
+            log.info("store recorded all %d samples: ending the session", end)
+            return True
+        left = deadline - time.monotonic()
+        if left <= 0:
+            break
+        if not told:
+            told = True
+            health.set("ok", "source finished; waiting for the store to record every sample")
+            log.info("source finished: waiting up to %.0f s for the store to record samples up to %d",
+                     linger_s, end)
+        reply = watch.wait(min(left, 2 * watch.period_s + 0.5)) or reply
+    got = 0 if reply is None or reply.samples_end is None else reply.samples_end - reply.samples_missing
+    unconfirmed = max(0, end - got)
+    health.count("samples_unconfirmed", unconfirmed)
+    log.warning("the store did not confirm %d of %d samples before this session ends: they are lost "
+                "if it did not record them", unconfirmed, end)
+    return False
 
 
 def _record_origin(events: Iterable[sources.Event_], speed: float,

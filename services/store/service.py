@@ -457,6 +457,15 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         q.reply(q.key_expr, m.encode(m.HerdLatest(
             seq=0, t_ns=time.time_ns(), cows=[latest_message(r) for r in herd])))
 
+    def on_recorded(q: zenoh.Query) -> None:
+        # acquire asks before it ends its session: has every sample it published been recorded?
+        scale = str(q.key_expr).split("/")[2]
+        ledger = ledgers.get(KEYS["samples"].expr(b.farm, scale))
+        reply = m.Recorded(seq=0, t_ns=time.time_ns(), scale=scale,
+                           samples_end=ledger.end if ledger else None,
+                           samples_missing=ledger.missing if ledger else 0)
+        q.reply(q.key_expr, m.encode(reply))
+
     prefix = farm_prefix(b.farm) if st.all_scales else scale_prefix(b.farm, b.scale)
     sub = bus.declare_subscriber(session, prefix, on_sample, recover=True)
     sources = bus.watch_replay_sources(
@@ -467,6 +476,8 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         session.declare_queryable(KEYS["reference"].expr(b.farm, tag="*"), on_reference),
         session.declare_queryable(KEYS["cow_history"].expr(b.farm, tag="*"), on_history),
         session.declare_queryable(KEYS["herd_latest"].expr(b.farm), on_latest),
+        session.declare_queryable(KEYS["recorded"].pattern.format(
+            farm=b.farm, scale="*" if st.all_scales else b.scale), on_recorded),
     ]
 
     def handle(topic: str, data: bytes) -> None:

@@ -493,3 +493,60 @@ def test_catch_up_asks_again_until_answered_and_delivers_the_answer_after_its_me
     assert calls == [("k/@replay/*", 40)] * 3
     assert got[:2] == [("k", b"one"), ("k", b"two")]
     assert got[2] == store_service._Answered("k/@replay/*", later, (end,), 3)
+
+
+def test_acquire_waits_for_a_store_that_is_down_when_its_session_ends(system):
+    """kill -9 the store just before the source ends: acquire stays, answering, until it has all."""
+    seed, cows = 4, 4
+    data = system.folder / "data"
+    indices: list[int] = []
+    sub = bus.subscribe(system.hub, SAMPLES, m.SampleBatch, lambda k, b: indices.append(b.first_index))
+    system.start("store")
+    wait_for(system.store_ready, 60, "the store")
+    n_samples = _sim_truth(seed, cows)
+    acquire = system.start("acquire", "--source", "sim", "--seed", str(seed), "--cows", str(cows),
+                           "--groups", "1", "--speed", "10")
+    wait_for(lambda: indices and indices[-1] >= n_samples - 400, 120, "the session near its end")
+    system.procs["store"].send_signal(signal.SIGKILL)
+    assert system.stop("store") == -signal.SIGKILL
+    wait_for(lambda: indices[-1] + 20 >= n_samples, 30, "the source's end")
+    time.sleep(3.0)
+    assert acquire.poll() is None, "acquire ended its session with samples only it held:\n" + system.log("acquire")
+    system.start("store")
+    assert acquire.wait(90) == 0, system.log("acquire")
+    assert "store recorded all" in system.log("acquire")
+    assert system.stop("store") == 0
+    sub.undeclare()
+    recorded = _records(data, SAMPLES)
+    counts = Counter(b.first_index for b in recorded)
+    assert sorted(counts) == list(range(0, n_samples, 20)), "the recording is not complete"
+    assert max(counts.values()) == 1
+    assert sum(len(b.force_kg) for b in recorded) == n_samples
+
+
+def test_acquire_does_not_wait_without_a_store_and_counts_what_a_store_never_confirmed(hub_endpoint):
+    from services.acquire.service import StoreWatch, linger
+    from shared.service import Health
+
+    hub = bus.open_session(BusSettings(mode="router", listen=(hub_endpoint,), connect=()))
+    try:
+        stop = threading.Event()
+        health = Health(hub, Settings(), "acquire")
+        watch = StoreWatch(hub, KEYS["recorded"].expr(FARM, SCALE), stop, period_s=0.2)
+        watch.start()
+        time.sleep(0.5)
+        assert watch.seen is False
+        waited = threading.Thread(target=linger, args=(watch, 1000, 3600.0, stop, health))
+        waited.start()
+        waited.join(30)
+        assert not waited.is_alive(), "waited for a store that was never there"
+        assert "samples_unconfirmed" not in health.counters
+        # a store answered once (it recorded 600 of 1000 samples) and then went away
+        watch.seen, watch.last = True, m.Recorded(seq=0, t_ns=0, scale=SCALE, samples_end=600)
+        assert linger(watch, 1000, 0.5, stop, health) is False
+        assert health.counters["samples_unconfirmed"] == 400
+        watch.last = m.Recorded(seq=0, t_ns=0, scale=SCALE, samples_end=1000)
+        assert linger(watch, 1000, 0.5, stop, health) is True
+        watch.close()
+    finally:
+        hub.close()
