@@ -48,9 +48,12 @@ class Key:
     message: type[m.Message]
 
     def expr(self, farm: str, scale: str = "", **fields: str) -> str:
-        """The concrete key expression for a farm (and scale, service, tag)."""
+        """The concrete key expression for a farm (and scale, service, tag).
+
+        ``"*"`` for the scale (or service, tag) stands for any: a subscriber or queryable of many.
+        """
         _check_chunk("farm", farm)
-        if "{scale}" in self.pattern:
+        if "{scale}" in self.pattern and scale != "*":
             _check_chunk("scale", scale)
         for name, value in fields.items():
             if value != "*":

@@ -476,8 +476,8 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         session.declare_queryable(KEYS["reference"].expr(b.farm, tag="*"), on_reference),
         session.declare_queryable(KEYS["cow_history"].expr(b.farm, tag="*"), on_history),
         session.declare_queryable(KEYS["herd_latest"].expr(b.farm), on_latest),
-        session.declare_queryable(KEYS["recorded"].pattern.format(
-            farm=b.farm, scale="*" if st.all_scales else b.scale), on_recorded),
+        session.declare_queryable(KEYS["recorded"].expr(b.farm, "*" if st.all_scales else b.scale),
+                                  on_recorded),
     ]
 
     def handle(topic: str, data: bytes) -> None:

@@ -84,3 +84,9 @@ def test_every_consumed_key_has_a_producer_that_publishes_it():
     published.add("health")
     for k in TOPOLOGY:
         assert k.name in published, f"{k.name} has consumers but nobody produces it"
+
+
+def test_a_star_stands_for_any_scale_but_no_chunk_may_hold_one():
+    assert KEYS["recorded"].expr("hof", "*") == "walkweigh/hof/*/store/recorded"
+    with pytest.raises(ValueError, match="not a valid key chunk"):
+        KEYS["recorded"].expr("hof", "w*")
