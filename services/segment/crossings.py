@@ -64,7 +64,14 @@ like the cow:
   cow's read (the next cow is on well before her ear reaches the antenna), or, when the next
   cow's step-on was not seen, ``unseen_step_on_margin_rel`` of it (1: in a crowd the next
   cow walks at her pace, so she was on that long before her read); otherwise
-  "unweighable" with the reason.
+  "unweighable" with the reason;
+- a missed read leaves two cows in one section, and the rightmost stretch that weighs like her
+  is then the next cow's: in a crowd the next cow's read comes about one read-to-read gap after
+  hers (cows follow at about the same spacing and pace), so in a section that follows another
+  cow's, whose section had a plateau weighing like that cow (she stood alone, so she was not
+  followed too tightly), the interval must start within ``expected_read_gap_rel`` of the
+  previous read-to-read gap after her read; otherwise "unweighable" (a weight on the wrong cow
+  costs more than none).
 
 Everything depends only on sample values, sample timestamps and tag timestamps: the decision
 points (episode edges, section ends, peak-search windows) are functions of the data, and the
@@ -156,6 +163,10 @@ class SegmenterParams:
         The same margin when the next cow's step-on was not seen (the stretch's right end is
         then not marked by it), in [0, 1]: 1 = in a crowd the next cow walks at this cow's
         pace, so she was on for this cow's whole step-on-to-read time before her read.
+    expected_read_gap_rel : float
+        In a section that follows another cow's (a read before hers in the episode), the chosen
+        interval must start within this multiple of the time between that read and hers after
+        her own read (a later start is where the next cow, whose read was missed, stands), > 0.
     plateau_split_rel : float
         The two halves of a chosen interval must have means within this fraction of the
         level (reference weight, else the interval mean), in (0, 1].
@@ -192,6 +203,7 @@ class SegmenterParams:
     next_read_margin_rel: float = 0.5
     unseen_step_on_margin_rel: float = 1.0
     plateau_split_rel: float = 0.05
+    expected_read_gap_rel: float = 1.0
     slow_detector_s: float | None = None
 
     def __post_init__(self) -> None:
@@ -206,7 +218,8 @@ class SegmenterParams:
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
 
         for name in ("rate_hz", "min_alone_s", "empty_threshold_kg", "empty_hold_s",
-                     "filter_window_s", "long_crossing_s", "zero_tau_s", "trace_max_s"):
+                     "filter_window_s", "long_crossing_s", "zero_tau_s", "trace_max_s",
+                     "expected_read_gap_rel"):
             positive(name)
         for name in ("edge_guard_s", "tag_lateness_s", "tag_early_s"):
             non_negative(name)
@@ -420,6 +433,8 @@ class _Episode:
     sec_source: str = "none"
     n_reads: int = 0
     sec_read: int | None = None  # index of the section cow's own (first) tag read
+    prev_read: int | None = None  # the previous section's cow's read in this episode, if any
+    sec_alone_seen: bool = False  # the closed section had a plateau that weighs like its cow
 
 
 @dataclass
@@ -884,6 +899,9 @@ class Segmenter:
                     out.append(c)
                     ep.boundaries.pop(0)
                     ep.sec_start, ep.sec_t_ns, ep.sec_left = b, t_b, "tag"
+                    # the read-to-read gap shows the crowd's spacing only behind a cow that
+                    # stood alone: one that never did was followed too tightly for that
+                    ep.prev_read = ep.sec_read if ep.sec_alone_seen else None
                     ep.sec_read = b
                     ep.sec_tag, ep.sec_source = tag, "read"
                     progressed = True
@@ -901,7 +919,7 @@ class Segmenter:
                     c, ep.sec_cut = self._close(ep, b, "timeout")
                     out.append(c)
                     ep.sec_start, ep.sec_t_ns, ep.sec_left = b, self._time(b), "timeout"
-                    ep.sec_read = None
+                    ep.prev_read = ep.sec_read = None
                     progressed = True
             if not progressed:
                 break
@@ -1020,6 +1038,10 @@ class Segmenter:
                                                  b, ref, reason)
         # "long" is about how long she stood alone, before a crowd trims what is kept
         plateau_s = (chosen.core_end - chosen.core_start) / self.params.rate_hz if chosen else 0.0
+        # stood still: long and steady (a walking span that merged her "2" with a neighbour's
+        # swings by a pair of legs' gait); her plateau's start is then judged, not the clip's
+        stood_from = (chosen.core_start if chosen is not None and plateau_s > self.params.long_crossing_s
+                      and chosen.std_kg <= self.params.plateau_tol_rel * abs(chosen.mean_kg) else None)
         leader = ep.sec_cut == ep.start and ep.left == "empty"
         if chosen is not None and unseen_step_on:
             # the next cow's step-on was not seen (it coincided with this cow's front legs
@@ -1064,7 +1086,8 @@ class Segmenter:
                 reason += "; crowded: only the rightmost min_alone_s-long stretch kept"
         if chosen is not None:
             chosen, reason = self._verify(ep, chosen, a, b, right_kind, ref, reason,
-                                          step_on_seen=b_cut != b)
+                                          step_on_seen=b_cut != b,
+                                          stood_from=stood_from)
         return chosen, reason, mine, crowded, b_cut, plateau_s, peaks
 
     def _close(self, ep: _Episode, b: int, right_kind: str) -> tuple[Crossing, int]:
@@ -1088,6 +1111,7 @@ class Segmenter:
             if d2[0] is not None and self._flat(ep, d2[0]):
                 d = (d2[0], "unmerged: " + d2[1], *d2[2:])
         chosen, reason, mine, crowded, b_cut, plateau_s, peaks = d
+        ep.sec_alone_seen = plateau_s > 0  # chosen before the last checks
         for pk in peaks:
             if a <= pk < b:
                 self._transients.append(self._time(pk))
@@ -1159,8 +1183,8 @@ class Segmenter:
                        f"{p.weight_tol_rel:.0%}")
 
     def _verify(self, ep: _Episode, chosen: Subsection, a: int, b: int, right_kind: str,
-                ref: float | None, reason: str, step_on_seen: bool = False
-                ) -> tuple[Subsection | None, str]:
+                ref: float | None, reason: str, step_on_seen: bool = False,
+                stood_from: int | None = None) -> tuple[Subsection | None, str]:
         """Last checks of the interval to be published; ``None`` when it may hold another cow.
 
         Every rule before this one picks a stretch from transients the detector saw; a
@@ -1179,10 +1203,26 @@ class Segmenter:
         - *One plateau.*  The two halves of the interval must weigh alike: a level change
           inside it (a stage boundary the detector merged) moves one half by a pair of
           legs, more than ``plateau_split_rel`` of the level.
+        - *Her place in the queue.*  Behind another cow, the next cow's read is expected about
+          one read-to-read gap (the previous cow's read to hers) after her read; an interval
+          starting later than ``expected_read_gap_rel`` of that gap after her read is where a
+          next cow whose read was missed stands, not her.  A cow that stood still (alone longer
+          than ``long_crossing_s`` on a steady load: core std within ``plateau_tol_rel`` of its
+          mean) did not keep the pace: for her the start of her plateau (``stood_from``, before
+          a crowd's clip kept only its right end) is judged.
         """
         p = self.params
         s, e = chosen.core_start, chosen.core_end
         own = ep.sec_read
+        if own is not None and ep.prev_read is not None and ep.sec_tag is not None:
+            gap = own - ep.prev_read
+            first = s if stood_from is None else stood_from
+            if gap > 0 and first > own + p.expected_read_gap_rel * gap:
+                return None, (reason + f"; but it starts {(first - own) / p.rate_hz:.2f} s after her read, "
+                              f"later than {p.expected_read_gap_rel:g} x the "
+                              f"{gap / p.rate_hz:.2f} s from the previous cow's read to hers, where "
+                              "the next cow's read was due: that cow's read was missed and this "
+                              "stretch is hers, not weighed")
         if right_kind == "tag" and own is not None and own > ep.sec_cut:
             rel = p.next_read_margin_rel if step_on_seen else p.unseen_step_on_margin_rel
             margin = int(rel * (own - ep.sec_cut))

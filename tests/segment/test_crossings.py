@@ -714,3 +714,27 @@ def test_plateau_ending_long_before_its_transient_is_not_trusted_at_its_right_en
     assert b.status == "unweighable" or abs(b.samples_kg.mean() - wb) < 0.01 * wb, b.reason
     if b.status == "unweighable":
         assert "before the transient that bounds it" in b.reason
+
+
+@pytest.mark.parametrize("seed, herd_seed, group", [(9001, 9, 0), (8081, 8, 8), (18022, 18, 2), (19070, 19, 7)])
+def test_next_cow_with_a_missed_read_does_not_lend_her_stretch_to_the_cow_before(seed, herd_seed, group):
+    # Development sessions where the read of the cow behind a tagged one was missed: the tagged
+    # cow's section ran on over the unread cow's pass, and the rightmost stretch weighing like her
+    # was the unread cow's alone stage, published under the tagged cow's tag. In a crowd the next
+    # read comes about one read-to-read gap after hers; a stretch starting later is not hers.
+    from services.evaluation import _owner
+
+    s, out = _sim_crossings(seed, herd_seed, group)
+    unread = [c.tag for c in s.cows if not c.tag_read_times_s]
+    assert unread, "the situation: a read was missed"
+    refused = [c for c in out if "the next cow's read was due" in c.reason]
+    assert refused and all(c.status == "unweighable" and c.samples_kg.size == 0 for c in refused)
+    for c in out:
+        if c.status != "unweighable" and c.tag is not None:
+            k = _owner(s.cows, (c.t_start_ns - s.t0_ns) / 1e9, (c.t_end_ns - s.t0_ns) / 1e9)
+            assert k is None or s.cows[k].tag == c.tag, f"{c.tag} weighed on {s.cows[k].tag}'s stretch"
+
+
+def test_expected_read_gap_must_be_positive():
+    with pytest.raises(ValueError, match="expected_read_gap_rel"):
+        SegmenterParams(expected_read_gap_rel=0.0)
