@@ -49,3 +49,15 @@ def wait_for(cond, timeout_s: float, what: str) -> None:
     """Poll ``cond`` until true; fail naming ``what`` if it never is (a liveness bound only)."""
     if not poll(cond, timeout_s):
         pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def official_message_class(file_descriptor_set: bytes, name: str):
+    """The message class the official protobuf library builds from a recording's own schema
+    (a serialised ``FileDescriptorSet``), for checking our hand-written codec against it.
+    """
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    pool = descriptor_pool.DescriptorPool()
+    for f in descriptor_pb2.FileDescriptorSet.FromString(file_descriptor_set).file:
+        pool.Add(f)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(name))
