@@ -365,7 +365,7 @@ def iter_file(path: str | Path, report: ReadReport,
                 rejected["unknown schema or topic"] += 1
             continue
         try:
-            msg = m.decode(kind, rec.data)
+            msg = rec.decode()  # JSON, or a sample batch's protobuf
         except Exception as exc:  # noqa: BLE001 - a bad message is counted, logged, skipped
             if rejected is not None:
                 rejected[f"bad {rec.schema}"] += 1

@@ -1,9 +1,14 @@
 """MCAP recording: write what crossed the bus, read it back, recover a file cut short.
 
-Every channel's topic is the Zenoh key expression, its message encoding ``json`` and its
-schema the message type's JSON Schema (encoding ``jsonschema``), registered under the
-versioned schema name (``walkweigh.SampleBatch/1``), so Foxglove and ``@mcap/core`` open
-the files without this code. Default index types are kept: the TypeScript reader needs them.
+Every channel's topic is the Zenoh key expression. Raw sample batches are recorded in protobuf
+(:mod:`shared.samples_pb`: message encoding ``protobuf``, schema ``walkweigh.v1.SampleBatch``,
+a ``FileDescriptorSet``), so ``walkweigh process`` reads their samples straight into arrays;
+a batch protobuf's types cannot hold (an integer beyond int64) is recorded as JSON. Every other
+message is recorded as it crossed the bus: message encoding ``json``, schema the message type's
+JSON Schema (encoding ``jsonschema``) under the versioned schema name (``walkweigh.TagRead/1``).
+Both are self-describing: Foxglove and ``@mcap/core`` open the files without this code.
+Readers accept both forms of a batch (recordings made before the protobuf one are JSON).
+Default index types are kept: the TypeScript reader needs them.
 
 A crash must lose at most about one second: the recorder closes the open chunk every
 ``flush_s`` (``Writer.flush``, mcap >= 1.6). A file whose writer was killed has no footer;
@@ -30,12 +35,58 @@ from mcap.summary import Summary
 from mcap.writer import Writer
 
 from shared import messages as m
+from shared import samples_pb as pb
 
 log = logging.getLogger(__name__)
 
 PROFILE = "walkweigh"
 LIBRARY = "walkweigh"
 MESSAGE_ENCODING_JSON = m.MESSAGE_ENCODING
+MESSAGE_ENCODING_PROTOBUF = pb.MESSAGE_ENCODING
+
+
+def encode_for_recording(msg: m.Message) -> tuple[str, bytes]:
+    """The message encoding and payload a recording holds for ``msg``.
+
+    A sample batch is protobuf (:mod:`shared.samples_pb`), or JSON when protobuf's types cannot
+    hold it; every other message is its bus JSON.
+    """
+    if isinstance(msg, m.SampleBatch):
+        try:
+            return MESSAGE_ENCODING_PROTOBUF, pb.encode(msg)
+        except ValueError:
+            pass
+    return MESSAGE_ENCODING_JSON, m.encode(msg)
+
+
+def transcode_for_recording(schema: str, data: bytes) -> tuple[str, bytes]:
+    """The message encoding and payload a recording holds for bus JSON ``data`` of ``schema``.
+
+    A sample batch that decodes is re-encoded as protobuf; anything else (another type, a batch
+    that does not decode or does not fit protobuf) is kept as the JSON that came.
+    """
+    if schema == m.SampleBatch.SCHEMA:
+        try:
+            batch = m.decode(m.SampleBatch, data)
+            assert isinstance(batch, m.SampleBatch)
+            return MESSAGE_ENCODING_PROTOBUF, pb.encode(batch)
+        except ValueError:  # msgspec's DecodeError and ValidationError are ValueErrors
+            pass
+    return MESSAGE_ENCODING_JSON, data
+
+
+def _recordable(schema: str, encoding: str) -> bool:
+    """Whether walkweigh writes (and reads) messages of ``schema`` in ``encoding``."""
+    if encoding == MESSAGE_ENCODING_JSON:
+        return schema in m.BY_SCHEMA
+    return encoding == MESSAGE_ENCODING_PROTOBUF and schema == m.SampleBatch.SCHEMA
+
+
+def _schema_name(name: str, encoding: str) -> str:
+    """A file's schema name as a :class:`Record` gives it: protobuf batches as ``walkweigh.SampleBatch/1``."""
+    if encoding == pb.SCHEMA_ENCODING and name == pb.SCHEMA_NAME:
+        return m.SampleBatch.SCHEMA
+    return name
 
 
 @dataclass(frozen=True)
@@ -47,15 +98,17 @@ class Record:
     topic : str
         Key expression it was published on.
     schema : str
-        Versioned schema name.
+        Versioned schema name of walkweigh's message type (a protobuf batch's schema,
+        ``walkweigh.v1.SampleBatch``, is given as ``walkweigh.SampleBatch/1``); a foreign
+        schema's name as the file has it.
     log_time_ns : int
         When the recorder received it.
     publish_time_ns : int
         Its source time (``t_ns``).
     data : bytes
-        The JSON payload as it crossed the bus.
+        The payload: the JSON as it crossed the bus, or a batch's protobuf.
     message_encoding : str
-        The channel's message encoding (``json`` for walkweigh's own channels).
+        The channel's message encoding (``json``, or ``protobuf`` for sample batches).
     """
 
     topic: str
@@ -72,10 +125,17 @@ class Record:
         ------
         KeyError
             The schema is not one of walkweigh's message types.
-        msgspec.ValidationError
-            The payload does not match the schema.
+        ValueError
+            The payload does not match the schema (``msgspec.ValidationError``,
+            ``msgspec.DecodeError``, :class:`shared.samples_pb.DecodeError`), or the message
+            encoding is not one walkweigh writes for it.
         """
-        return m.decode(m.BY_SCHEMA[self.schema], self.data)
+        kind = m.BY_SCHEMA[self.schema]
+        if self.message_encoding == MESSAGE_ENCODING_PROTOBUF and kind is m.SampleBatch:
+            return pb.decode(self.data)
+        if self.message_encoding != MESSAGE_ENCODING_JSON:
+            raise ValueError(f"{self.schema} in message encoding {self.message_encoding!r}")
+        return m.decode(kind, self.data)
 
 
 class McapWriter:
@@ -94,33 +154,50 @@ class McapWriter:
         self._stream: BinaryIO = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         self._writer = Writer(self._stream, chunk_size=chunk_size)
         self._writer.start(profile=PROFILE, library=LIBRARY)
-        self._schemas: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
+        self._schemas: dict[tuple[str, str], int] = {}
+        # One channel per topic and message encoding: a batch protobuf cannot hold goes on a
+        # JSON channel of its topic.
+        self._channels: dict[tuple[str, str, str], int] = {}
         self.messages = 0
 
-    def _channel(self, topic: str, schema: str) -> int:
-        cid = self._channels.get(topic)
+    def _channel(self, topic: str, schema: str, encoding: str) -> int:
+        cid = self._channels.get((topic, schema, encoding))
         if cid is None:
-            sid = self._schemas.get(schema)
+            if not _recordable(schema, encoding):
+                raise ValueError(f"walkweigh does not record {schema!r} in encoding {encoding!r}")
+            sid = self._schemas.get((schema, encoding))
             if sid is None:
-                kind = m.BY_SCHEMA[schema]
-                sid = self._writer.register_schema(schema, m.SCHEMA_ENCODING, m.schema_json(kind))
-                self._schemas[schema] = sid
-            cid = self._writer.register_channel(topic, m.MESSAGE_ENCODING, sid)
-            self._channels[topic] = cid
+                if encoding == MESSAGE_ENCODING_PROTOBUF:
+                    sid = self._writer.register_schema(pb.SCHEMA_NAME, pb.SCHEMA_ENCODING,
+                                                       pb.FILE_DESCRIPTOR_SET)
+                else:
+                    sid = self._writer.register_schema(schema, m.SCHEMA_ENCODING,
+                                                       m.schema_json(m.BY_SCHEMA[schema]))
+                self._schemas[(schema, encoding)] = sid
+            cid = self._writer.register_channel(topic, encoding, sid)
+            self._channels[(topic, schema, encoding)] = cid
         return cid
 
     def write(self, topic: str, schema: str, data: bytes, log_time_ns: int, publish_time_ns: int,
-              sequence: int = 0) -> None:
-        """Append one message (already encoded JSON bytes)."""
-        cid = self._channel(topic, schema)
+              sequence: int = 0, encoding: str = MESSAGE_ENCODING_JSON) -> None:
+        """Append one message, already encoded (JSON, or ``encoding`` ``protobuf`` for a batch).
+
+        Raises
+        ------
+        ValueError
+            ``schema`` is not walkweigh's, or not written in ``encoding``.
+        """
+        cid = self._channel(topic, schema, encoding)
         self._writer.add_message(cid, log_time_ns, data, publish_time_ns, sequence & 0xFFFFFFFF)
         self.messages += 1
 
     def write_message(self, topic: str, msg: m.Message, log_time_ns: int | None = None) -> None:
-        """Encode and append one message; log time defaults to its source time."""
-        self.write(topic, msg.SCHEMA, m.encode(msg), msg.t_ns if log_time_ns is None else log_time_ns,
-                   msg.t_ns, msg.seq)
+        """Encode (:func:`encode_for_recording`) and append one message; log time defaults to its
+        source time.
+        """
+        encoding, data = encode_for_recording(msg)
+        self.write(topic, msg.SCHEMA, data, msg.t_ns if log_time_ns is None else log_time_ns,
+                   msg.t_ns, msg.seq, encoding)
 
     def flush(self) -> None:
         """Close the open chunk and push it to disk: a crash after this loses nothing before."""
@@ -226,8 +303,10 @@ class RotatingRecorder:
         return self._writer.path if self._writer else None
 
     def write(self, topic: str, schema: str, data: bytes, log_time_ns: int, publish_time_ns: int,
-              sequence: int = 0) -> bool:
+              sequence: int = 0, encoding: str = MESSAGE_ENCODING_JSON) -> bool:
         """Append one message, rotating first if the current file is old or large enough.
+
+        ``data`` is encoded in ``encoding`` (see :meth:`McapWriter.write`).
 
         Returns
         -------
@@ -248,7 +327,7 @@ class RotatingRecorder:
                 self._writer = None
             if self._writer is None:
                 self._writer = self._new_file()
-            self._writer.write(topic, schema, data, log_time_ns, publish_time_ns, sequence)
+            self._writer.write(topic, schema, data, log_time_ns, publish_time_ns, sequence, encoding)
         except OSError as exc:
             self._fail(exc, now)
             self.dropped += 1
@@ -305,7 +384,7 @@ def _records(reader_iter: Iterator) -> Iterator[Record]:
     for schema, channel, message in reader_iter:
         yield Record(
             topic=channel.topic,
-            schema=schema.name if schema is not None else "",
+            schema=_schema_name(schema.name, schema.encoding) if schema is not None else "",
             log_time_ns=message.log_time,
             publish_time_ns=message.publish_time,
             data=bytes(message.data),
@@ -330,8 +409,10 @@ def _indexed_records(f: BinaryIO, summary: Summary, topics: list[str] | None) ->
     parsed whole before its messages are given, so a damaged one (whatever its decompressor
     raises) gives none, and the caller can go on in file order from the chunks before it.
     """
-    channels = {cid: (ch.topic, summary.schemas[ch.schema_id].name if ch.schema_id else "",
-                      ch.message_encoding) for cid, ch in summary.channels.items()}
+    channels = {}
+    for cid, ch in summary.channels.items():
+        sch = summary.schemas[ch.schema_id] if ch.schema_id else None
+        channels[cid] = (ch.topic, _schema_name(sch.name, sch.encoding) if sch else "", ch.message_encoding)
     wanted = set(topics) if topics else None
     end = 0
     for index in summary.chunk_indexes:
@@ -455,9 +536,10 @@ def recover(src: str | Path, dst: str | Path) -> tuple[int, ReadReport]:
     count = 0
     with McapWriter(Path(dst)) as out:
         for rec in read_records(src, report=report):
-            if rec.schema not in m.BY_SCHEMA:
+            if not _recordable(rec.schema, rec.message_encoding):
                 continue
-            out.write(rec.topic, rec.schema, rec.data, rec.log_time_ns, rec.publish_time_ns)
+            out.write(rec.topic, rec.schema, rec.data, rec.log_time_ns, rec.publish_time_ns,
+                      encoding=rec.message_encoding)
             count += 1
     return count, report
 
@@ -468,7 +550,8 @@ _RAW_SCHEMAS = (m.SampleBatch.SCHEMA, m.TagRead.SCHEMA)
 class SampleArrays(NamedTuple):
     """A sample batch of a recording as arrays (``raw_inputs(..., arrays=True)``).
 
-    ``force_kg`` holds NaN where the batch had ``None``; the other fields are the batch's.
+    ``force_kg`` holds NaN where the batch had ``None``; the other fields are the batch's. The
+    arrays of a protobuf batch are read-only views of its recorded bytes.
     """
 
     scale: str
@@ -486,7 +569,9 @@ def raw_inputs(path: str | Path, report: ReadReport | None = None, arrays: bool 
     are skipped and counted in ``report.skipped``; walkweigh's other messages (crossings,
     weights, health...) are not input and are passed over silently.  With ``arrays`` the
     sample batches come as :class:`SampleArrays` (what ``process`` needs; a day of samples
-    held as arrays takes a fraction of the memory of the decoded lists).
+    held as arrays takes a fraction of the memory of the decoded lists). Sample batches are
+    read in both forms, protobuf and JSON; a protobuf batch comes as arrays without a Python
+    object per sample.
     """
     report = report if report is not None else ReadReport()
     # Kept apart in flat lists (time keys, arrays, rates), not as a tuple per message: a day holds
@@ -498,21 +583,43 @@ def raw_inputs(path: str | Path, report: ReadReport | None = None, arrays: bool 
     rates: list[float] = []
     scale = None
     others = 0
-    kinds: dict[tuple[str, str], type[m.Message] | None] = {}  # None: not input, passed over
+    # None: not input, passed over; True: a protobuf batch
+    kinds: dict[tuple[str, str], type[m.Message] | bool | None] = {}
     for rec in read_records(path, report=report):
         key = (rec.schema, rec.message_encoding)
         if key not in kinds:
-            if rec.schema not in m.BY_SCHEMA or rec.message_encoding != m.MESSAGE_ENCODING:
+            if not _recordable(rec.schema, rec.message_encoding):
                 report.skipped += 1
                 log.warning("skipping a message on %s: schema %r, encoding %r is not walkweigh's",
                             rec.topic, rec.schema, rec.message_encoding)
                 continue
-            kinds[key] = m.BY_SCHEMA[rec.schema] if rec.schema in _RAW_SCHEMAS else None
+            if rec.message_encoding == MESSAGE_ENCODING_PROTOBUF:
+                kinds[key] = True
+            else:
+                kinds[key] = m.BY_SCHEMA[rec.schema] if rec.schema in _RAW_SCHEMAS else None
         kind = kinds[key]
         if kind is None:
             continue
+        if kind is True and arrays:
+            try:
+                f = pb.decode_fields(rec.data)
+            except pb.DecodeError as exc:
+                report.skipped += 1
+                log.warning("skipping a bad %s message on %s: %s", rec.schema, rec.topic, exc)
+                continue
+            if scale is None:
+                scale = f.scale
+            elif f.scale != scale:
+                others += 1
+                continue
+            if f.sample_t_ns.size:
+                keys.append(int(f.sample_t_ns[-1]))
+                held.append(f.sample_t_ns)
+                forces.append(f.force_kg)
+                rates.append(f.rate_hz)
+            continue
         try:
-            msg = m.decode(kind, rec.data)
+            msg = pb.decode(rec.data) if kind is True else m.decode(kind, rec.data)  # type: ignore[arg-type]
         except Exception as exc:  # noqa: BLE001 - a bad message is skipped, counted, logged
             report.skipped += 1
             log.warning("skipping a bad %s message on %s: %s", rec.schema, rec.topic, exc)
@@ -523,7 +630,7 @@ def raw_inputs(path: str | Path, report: ReadReport | None = None, arrays: bool 
         elif msg.scale != scale:
             others += 1
             continue
-        if kind is m.TagRead:
+        if isinstance(msg, m.TagRead):
             keys.append(msg.t_ns)
         elif msg.sample_t_ns:
             keys.append(msg.sample_t_ns[-1])

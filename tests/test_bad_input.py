@@ -37,7 +37,7 @@ from shared import bus
 from shared import messages as m
 from shared.config import BusSettings, Settings
 from shared.keys import KEYS
-from shared.recording import McapWriter, ReadReport, read_records
+from shared.recording import McapWriter, ReadReport, encode_for_recording, read_records
 
 FARM, SCALE = "demo", "scale1"
 SEED, COWS = 5, 4
@@ -146,7 +146,7 @@ def _small_recording(path: Path, chunk_size: int = 2048) -> list[tuple[str, byte
                 key = KEYS["samples"].expr(FARM, SCALE)
                 seq["s"] += 1
             w.write_message(key, msg)
-            written.append((key, m.encode(msg)))
+            written.append((key, encode_for_recording(msg)[1]))  # the bytes a recording holds
     return written
 
 
@@ -177,7 +177,7 @@ def _tiny_recording(path: Path) -> list[tuple[str, bytes]]:
                 msg = m.TagRead(seq=i, t_ns=t, scale=SCALE, tag="982000000000001", raw="r")
                 key = KEYS["tags"].expr(FARM, SCALE)
             w.write_message(key, msg)
-            written.append((key, m.encode(msg)))
+            written.append((key, encode_for_recording(msg)[1]))  # the bytes a recording holds
     return written
 
 

@@ -53,6 +53,31 @@ def test_process_gives_the_same_weights_twice_and_on_stdout(tmp_path):
     assert cp.returncode == 0 and cp.stdout == a.read_text()
 
 
+def test_process_gives_the_same_output_on_json_and_protobuf_samples(tmp_path):
+    """Recordings made before the protobuf form (samples as JSON) weigh exactly as new ones."""
+    from shared.recording import McapWriter
+
+    sim = _sim(tmp_path, seed=11, cows=5)
+    lines = (sim / "samples.csv").read_text().splitlines()
+    for i in range(7, len(lines), 997):  # some invalid samples: NaN in one form, null in the other
+        lines[i] = lines[i].split(",")[0] + ",nan"
+    (sim / "samples.csv").write_text("\n".join(lines) + "\n")
+    new, old = tmp_path / "pb.mcap", tmp_path / "json.mcap"
+    assert main(["import-csv", "--samples", str(sim / "samples.csv"), "--rfid", str(sim / "rfid.csv"),
+                 "--out", str(new)]) == 0
+    records = list(read_records(new))
+    assert {r.message_encoding for r in records if r.schema == m.SampleBatch.SCHEMA} == {"protobuf"}
+    assert any(x is None for r in records if r.schema == m.SampleBatch.SCHEMA for x in r.decode().force_kg)
+    with McapWriter(old) as w:
+        for r in records:
+            w.write(r.topic, r.schema, m.encode(r.decode()), r.log_time_ns, r.publish_time_ns)
+    assert {r.message_encoding for r in read_records(old)} == {"json"}
+    a, b = tmp_path / "a.jsonl", tmp_path / "b.jsonl"
+    assert main(["process", str(new), "--herd", str(sim / "herd.csv"), "--out", str(a)]) == 0
+    assert main(["process", str(old), "--herd", str(sim / "herd.csv"), "--out", str(b)]) == 0
+    assert a.read_text() and a.read_text() == b.read_text()
+
+
 def test_process_gives_exactly_the_crossings_of_the_live_segmenter_fed_batch_by_batch(tmp_path):
     """``process`` feeds the segmenter large chunks; the live service feeds it one batch at a time."""
     import dataclasses

@@ -43,11 +43,17 @@ import zenoh
 
 from services.store.db import Database, Weighing
 from services.store.reports import CowReport, cow_report, history_message, latest_message
-from shared import bus
+from shared import bus, samples_pb
 from shared import messages as m
 from shared.config import Settings
 from shared.keys import KEYS, farm_prefix, key_for_topic, scale_prefix
-from shared.recording import ReadReport, RotatingRecorder, read_records
+from shared.recording import (
+    MESSAGE_ENCODING_PROTOBUF,
+    ReadReport,
+    RotatingRecorder,
+    read_records,
+    transcode_for_recording,
+)
 from shared.service import (
     Health,
     add_common_args,
@@ -114,6 +120,11 @@ class _Extent(msgspec.Struct):
     t_ns: int = 0
     first_index: int = 0
     sample_t_ns: list[int] = []
+    n_samples: int = -1  # from a protobuf batch, whose times are not decoded into a list
+
+    @property
+    def samples(self) -> int:
+        return len(self.sample_t_ns) if self.n_samples < 0 else self.n_samples
 
 
 _EXTENT = msgspec.json.Decoder(_Extent)
@@ -152,13 +163,18 @@ def read_back(folder: Path, seen: _Seen, files: int = SEED_FILES) -> Recorded:
         report = ReadReport()
         try:
             for rec in read_records(path, report=report):
-                head = _HEADER.decode(rec.data)
+                if rec.message_encoding == MESSAGE_ENCODING_PROTOBUF:  # a sample batch
+                    f = samples_pb.decode_fields(rec.data)
+                    head = _Header(seq=f.seq, t_ns=f.t_ns)
+                    ext = _Extent(t_ns=f.t_ns, first_index=f.first_index, n_samples=f.sample_t_ns.size)
+                else:
+                    head = _HEADER.decode(rec.data)
+                    ext = _EXTENT.decode(rec.data) if rec.schema == m.SampleBatch.SCHEMA else None
                 seen.add(_identity(rec.topic, head))
                 out.messages += 1
                 out.last_t_ns[rec.topic] = max(head.t_ns, out.last_t_ns.get(rec.topic, head.t_ns))
-                if rec.schema == m.SampleBatch.SCHEMA:
-                    ext = _EXTENT.decode(rec.data)
-                    end = (ext.first_index + len(ext.sample_t_ns), ext.t_ns)
+                if ext is not None:
+                    end = (ext.first_index + ext.samples, ext.t_ns)
                     out.sample_end[rec.topic] = max(end, out.sample_end.get(rec.topic, end))
         except (ValueError, OSError, msgspec.DecodeError) as exc:
             log.warning("could not read %s for de-duplication: %s", path, exc)
@@ -498,7 +514,9 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         if key.name == "samples":
             account_samples(topic, data)
         recorder = recorder_for(topic.split("/")[2])
-        if recorder.write(topic, key.message.SCHEMA, data, head.t_ns, head.t_ns, head.seq):
+        # Raw batches are recorded as protobuf (``process`` reads them into arrays), the rest as it came.
+        encoding, payload = transcode_for_recording(key.message.SCHEMA, data)
+        if recorder.write(topic, key.message.SCHEMA, payload, head.t_ns, head.t_ns, head.seq, encoding):
             health.count("recorded")
         else:
             health.count("not_recorded")
@@ -527,7 +545,7 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         if ledger is None:
             ledger = ledgers[topic] = SampleLedger()
         since = ledger.end_t_ns
-        if ledger.add(ext.first_index, len(ext.sample_t_ns), ext.t_ns):
+        if ledger.add(ext.first_index, ext.samples, ext.t_ns):
             hole = ledger.holes[-1]
             log.info("samples %d to %d of %s missing: asking its publishers", hole.start,
                      hole.end - 1, topic)

@@ -3,10 +3,12 @@ import os
 import struct
 
 import pytest
+from conftest import official_message_class
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from shared import messages as m
+from shared import samples_pb
 from shared.keys import KEYS
 from shared.recording import McapWriter, ReadReport, RotatingRecorder, read_records, recover
 
@@ -32,15 +34,19 @@ def test_written_file_reads_back_with_the_mcap_reader(tmp_path):
         summary = reader.get_summary()
         assert summary.statistics.message_count == 51
         schemas = {s.name: s for s in summary.schemas.values()}
-        assert set(schemas) == {m.SampleBatch.SCHEMA, m.TagRead.SCHEMA}
-        assert all(s.encoding == "jsonschema" for s in schemas.values())
-        json.loads(schemas[m.SampleBatch.SCHEMA].data)
+        # Sample batches in protobuf (schema: a FileDescriptorSet), everything else JSON.
+        assert set(schemas) == {samples_pb.SCHEMA_NAME, m.TagRead.SCHEMA}
+        assert schemas[samples_pb.SCHEMA_NAME].encoding == "protobuf"
+        assert schemas[m.TagRead.SCHEMA].encoding == "jsonschema"
+        json.loads(schemas[m.TagRead.SCHEMA].data)
         msgs = list(reader.iter_messages(topics=[TOPIC]))
         assert len(msgs) == 50
         sch, ch, msg = msgs[7]
-        assert ch.message_encoding == "json"
-        assert json.loads(msg.data)["first_index"] == 70
+        assert ch.message_encoding == "protobuf"
+        assert official_message_class(sch.data, sch.name).FromString(msg.data).first_index == 70
         assert msg.log_time == _batch(7).t_ns and msg.sequence == 7
+        (tag,) = reader.iter_messages(topics=[KEYS["tags"].expr("hof", "w1")])
+        assert tag[1].message_encoding == "json" and json.loads(tag[2].data)["tag"] == "982000001088420"
 
 
 @pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])

@@ -14,7 +14,8 @@ from pathlib import Path
 import pytest
 
 from shared import messages as m
-from shared.recording import McapWriter, ReadReport, read_records, recover
+from shared import samples_pb
+from shared.recording import McapWriter, ReadReport, encode_for_recording, read_records, recover
 
 JS = Path(__file__).parent / "js"
 SCALE = "s1"
@@ -47,13 +48,25 @@ def _messages(n):
     return out
 
 
+def _like_protobufjs(b: m.SampleBatch) -> dict:
+    """A batch as protobufjs's ``toObject(..., {longs: String})`` gives it, NaN as JSON null."""
+    return {"seq": str(b.seq), "t_ns": str(b.t_ns), "scale": b.scale, "rate_hz": b.rate_hz,
+            "sample_t_ns": [str(t) for t in b.sample_t_ns], "force_kg": b.force_kg, "flags": b.flags,
+            "first_index": str(b.first_index)}
+
+
 def _python_view(path):
     by_topic = {}
     for rec in read_records(path):
-        t = by_topic.setdefault(rec.topic, {"count": 0, "schema": rec.schema, "sequences": [],
-                                            "first": json.loads(rec.data)})
+        msg = rec.decode()
+        if rec.message_encoding == "protobuf":
+            schema, first = samples_pb.SCHEMA_NAME, _like_protobufjs(msg)
+        else:
+            schema, first = rec.schema, json.loads(rec.data)
+        t = by_topic.setdefault(rec.topic, {"count": 0, "schema": schema, "encoding": rec.message_encoding,
+                                            "sequences": [], "first": first})
         t["count"] += 1
-        t["sequences"].append(json.loads(rec.data)["seq"])
+        t["sequences"].append(msg.seq)
     return by_topic
 
 
@@ -62,14 +75,19 @@ def _assert_same(node_out, path, sequences=True):
     assert seen["profile"] == "walkweigh"
     py = _python_view(path)
     assert set(seen["topics"]) == set(py)
+    # The raw samples are protobuf, decoded by node from the file's own FileDescriptorSet.
+    assert seen["topics"][f"walkweigh/demo/{SCALE}/raw/samples"]["messageEncoding"] == "protobuf"
     for topic, t in seen["topics"].items():
-        assert t["schemaEncoding"] == "jsonschema" and t["messageEncoding"] == "json"
+        if py[topic]["encoding"] == "protobuf":
+            assert t["schemaEncoding"] == "protobuf" and t["messageEncoding"] == "protobuf"
+        else:
+            assert t["schemaEncoding"] == "jsonschema" and t["messageEncoding"] == "json"
+            m.decode(m.BY_SCHEMA[t["schema"]], json.dumps(t["first"]).encode())
         assert t["schema"] == t["schemaTitle"] == py[topic]["schema"]
         assert t["count"] == py[topic]["count"]
         if sequences:  # the MCAP record sequence carries the message seq
             assert sorted(t["sequences"]) == sorted(py[topic]["sequences"])
         assert t["first"] == py[topic]["first"]
-        m.decode(m.BY_SCHEMA[t["schema"]], json.dumps(t["first"]).encode())
 
 
 def test_node_reads_a_complete_recording(tmp_path):
@@ -112,7 +130,7 @@ def test_node_reads_what_recover_makes_of_a_killed_writer(tmp_path):
     kept = list(read_records(path, report=report))
     assert report.truncated
     flushed = _messages(300)[:201]
-    assert [r.data for r in kept] == [m.encode(msg) for _, msg in flushed]
+    assert [r.data for r in kept] == [encode_for_recording(msg)[1] for _, msg in flushed]
     assert _node(path).returncode != 0  # no footer: the indexed reader refuses it, hence recover
     fixed = tmp_path / "fixed.mcap"
     n, rep = recover(path, fixed)

@@ -17,7 +17,7 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from conftest import KFINO, wait_for
+from conftest import KFINO, official_message_class, wait_for
 
 from services.acquire import sources
 from services.cli import main as cli
@@ -27,7 +27,7 @@ from services.store.commands import import_weighings
 from services.store.db import Database
 from services.store.pg import TempPostgres
 from services.store.reports import cow_report, history_message
-from shared import bus
+from shared import bus, samples_pb
 from shared import messages as m
 from shared.config import BusSettings, Settings, StoreSettings
 from shared.keys import KEYS
@@ -129,6 +129,25 @@ def test_kill_9_loses_at_most_about_a_second(system, capsys):
     got = [r.decode() for r in read_records(path, report=report) if r.topic == SAMPLES]
     assert report.truncated, "a killed writer leaves no footer"
     assert [b.seq for b in got] == list(range(len(got))), "complete chunks are a gap-free prefix"
+    assert got == [_batch(i, t0) for i in range(len(got))]
+    # The store transcodes the bus JSON to protobuf: mcap's own reader and the official protobuf
+    # library, given only the file's schema (a FileDescriptorSet), read every field back.
+    from mcap.exceptions import EndOfFile
+    from mcap.reader import NonSeekingReader
+
+    official = []
+    with open(path, "rb") as f:
+        try:
+            for sch, ch, msg in NonSeekingReader(f).iter_messages(log_time_order=False):
+                if ch.topic == SAMPLES:
+                    assert (sch.name, sch.encoding, ch.message_encoding) == (
+                        samples_pb.SCHEMA_NAME, "protobuf", "protobuf")
+                    official.append(official_message_class(sch.data, sch.name).FromString(msg.data))
+        except EndOfFile:
+            pass
+    assert [(o.seq, o.t_ns, o.scale, o.rate_hz, list(o.sample_t_ns), list(o.force_kg), list(o.flags),
+             o.first_index) for o in official] == [
+        (b.seq, b.t_ns, b.scale, b.rate_hz, b.sample_t_ns, b.force_kg, b.flags, b.first_index) for b in got]
     lost_s = (sent - len(got)) / rate_hz
     with capsys.disabled():
         print(f"\nkill -9: {sent} batches sent at {rate_hz:g}/s, {len(got)} recorded, "
@@ -300,6 +319,34 @@ def test_nothing_is_lost_while_the_store_is_down(system):
     d.close()
     assert stored == Counter((w.crossing_index, w.t_ns, w.tag) for w in weights)
     assert len(_records(data, WEIGHTS)) == len(weights)
+
+
+def test_read_back_knows_json_and_protobuf_recordings_alike(tmp_path):
+    """A restart reads what is recorded, in either form: recordings made before protobuf are JSON."""
+    from shared.recording import McapWriter
+
+    t0 = 1_700_000_000 * 10**9
+    tag = m.TagRead(seq=0, t_ns=t0 + 5, scale=SCALE, tag="982000000000001")
+    folders = {}
+    for form in ("json", "protobuf"):
+        folder = folders[form] = tmp_path / form
+        folder.mkdir()
+        with McapWriter(folder / "a.mcap") as w:
+            for i in range(12):
+                b = _batch(i, t0)
+                if form == "json":
+                    w.write(SAMPLES, b.SCHEMA, m.encode(b), b.t_ns, b.t_ns, b.seq)
+                else:
+                    w.write_message(SAMPLES, b)
+            w.write_message(KEYS["tags"].expr(FARM, SCALE), tag)
+        assert {r.message_encoding for r in read_records(folder / "a.mcap") if r.topic == SAMPLES} == {form}
+    seen = {form: store_service._Seen() for form in folders}
+    got = {form: store_service.read_back(folder, seen[form]) for form, folder in folders.items()}
+    assert got["json"] == got["protobuf"]
+    assert got["protobuf"].messages == 13
+    assert got["protobuf"].sample_end == {SAMPLES: (12 * 20, _batch(11, t0).t_ns)}
+    assert got["protobuf"].last_t_ns[SAMPLES] == _batch(11, t0).t_ns
+    assert seen["json"]._set == seen["protobuf"]._set and len(seen["protobuf"]) == 13
 
 
 def test_sample_ledger_opens_fills_and_settles_holes():

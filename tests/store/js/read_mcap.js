@@ -1,11 +1,13 @@
 // Read an MCAP file with the independent TypeScript reader (@mcap/core) and print what it saw
 // as one JSON object: per topic its message count, schema name and encodings, the sequence
-// numbers, and the decoded JSON of the first message. Used by tests/store/test_mcap_node.py.
+// numbers, and the first message decoded (JSON, or protobuf with the FileDescriptorSet the file
+// holds as its schema, by @mcap/support and protobufjs; int64 as decimal strings, NaN as null).
+// Every protobuf message is decoded. Used by tests/store/test_mcap_node.py.
 "use strict";
 const fs = require("node:fs/promises");
 const { McapIndexedReader } = require("@mcap/core");
 const { FileHandleReadable } = require("@mcap/nodejs");
-const { loadDecompressHandlers } = require("@mcap/support");
+const { loadDecompressHandlers, protobufFromBinaryDescriptor } = require("@mcap/support");
 
 async function main() {
   const handle = await fs.open(process.argv[2], "r");
@@ -16,19 +18,37 @@ async function main() {
     });
     const topics = {};
     const decoder = new TextDecoder();
+    const protoTypes = new Map();
+    const protoType = (schema) => {
+      if (!protoTypes.has(schema.id)) {
+        protoTypes.set(schema.id, protobufFromBinaryDescriptor(schema.data).lookupType(schema.name));
+      }
+      return protoTypes.get(schema.id);
+    };
     for await (const msg of reader.readMessages()) {
       const channel = reader.channelsById.get(msg.channelId);
       const schema = reader.schemasById.get(channel.schemaId);
+      let decoded;
+      let title;
+      if (schema.encoding === "protobuf" && channel.messageEncoding === "protobuf") {
+        const type = protoType(schema);
+        decoded = type.toObject(type.decode(msg.data), { longs: String, arrays: true, defaults: true });
+        title = type.fullName.replace(/^\./, "");
+      }
       let t = topics[channel.topic];
       if (t === undefined) {
+        if (decoded === undefined) {
+          decoded = JSON.parse(decoder.decode(msg.data));
+          title = JSON.parse(decoder.decode(schema.data)).title;
+        }
         t = topics[channel.topic] = {
           count: 0,
           schema: schema.name,
           schemaEncoding: schema.encoding,
           messageEncoding: channel.messageEncoding,
-          schemaTitle: JSON.parse(decoder.decode(schema.data)).title,
+          schemaTitle: title,
           sequences: [],
-          first: JSON.parse(decoder.decode(msg.data)),
+          first: decoded,
         };
       }
       t.count += 1;
