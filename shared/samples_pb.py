@@ -158,6 +158,30 @@ def _signed(v: int) -> int:
     return v - (1 << 64) if v >> 63 else v
 
 
+def _array(data: bytes, spans: list[tuple[int, int]], dtype: np.dtype, field: int) -> np.ndarray:
+    if not spans:
+        return _EMPTY[dtype.char]
+    if len(spans) == 1:
+        start, end = spans[0]
+        if (end - start) % dtype.itemsize:
+            raise DecodeError(f"field {field} holds {end - start} bytes, not whole values")
+        return np.frombuffer(data, dtype, (end - start) // dtype.itemsize, start)
+    raw = b"".join(data[a:b] for a, b in spans)
+    if len(raw) % dtype.itemsize:
+        raise DecodeError(f"field {field} holds {len(raw)} bytes, not whole values")
+    return np.frombuffer(raw, dtype)
+
+
+def _empty(dtype: np.dtype) -> np.ndarray:
+    a = np.zeros(0, dtype)
+    a.flags.writeable = False
+    return a
+
+
+_EMPTY = {d.char: _empty(d) for d in (_I64, _F64, _U32)}
+_FIXED_SIZE = {_FIXED64: 8, _FIXED32: 4}
+
+
 def decode_fields(data: bytes) -> SampleFields:
     """Parse a protobuf ``walkweigh.v1.SampleBatch`` without building a list.
 
@@ -169,73 +193,67 @@ def decode_fields(data: bytes) -> SampleFields:
         a scale that is not UTF-8), or fail the batch's own checks (as many sample times as
         forces, flags for every sample or none, a finite rate > 0).
     """
+    # About 86,400 of these make a day: single-byte keys and lengths are read inline, and a
+    # packed field is viewed where it lies (np.frombuffer with an offset), not copied.
     seq = t_ns = first_index = 0
     scale = b""
     rate = 0.0
-    parts: dict[int, list[bytes]] = {5: [], 6: [], 7: []}
+    spans: tuple[list[tuple[int, int]], ...] = ([], [], [])  # fields 5, 6, 7
     n = len(data)
     pos = 0
     try:
         while pos < n:
-            key, pos = _read_varint(data, pos)
+            key = data[pos]
+            pos += 1
+            if key >= 0x80:
+                key, pos = _read_varint(data, pos - 1)
             field, wire = key >> 3, key & 7
             if wire == _LEN:
-                size, pos = _read_varint(data, pos)
+                size = data[pos]
+                pos += 1
+                if size >= 0x80:
+                    size, pos = _read_varint(data, pos - 1)
                 end = pos + size
                 if end > n:
                     raise DecodeError(f"field {field} runs past the end")
-                if field in parts:
-                    parts[field].append(data[pos:end])
+                if 5 <= field <= 7:
+                    spans[field - 5].append((pos, end))
                 elif field == 3:
                     scale = data[pos:end]
-                elif field in (1, 2, 4, 8):
+                elif 1 <= field <= 8:
                     raise DecodeError(f"field {field} is not length-delimited")
-                pos = end
-            elif wire == _FIXED64:
-                end = pos + 8
-                if end > n:
-                    raise DecodeError(f"field {field} runs past the end")
-                if field == 2:
-                    (t_ns,) = _Q.unpack_from(data, pos)
-                elif field == 4:
-                    (rate,) = _D.unpack_from(data, pos)
-                elif field in (5, 6):  # one element of a repeated field written unpacked
-                    parts[field].append(data[pos:end])
-                elif field in (1, 3, 7, 8):
-                    raise DecodeError(f"field {field} is not 64-bit")
-                pos = end
             elif wire == _VARINT:
                 v, pos = _read_varint(data, pos)
                 if field == 1:
                     seq = _signed(v)
                 elif field == 8:
                     first_index = _signed(v)
-                elif field in (2, 3, 4, 5, 6, 7):
+                elif 2 <= field <= 7:
                     raise DecodeError(f"field {field} is not a varint")
-            elif wire == _FIXED32:
-                end = pos + 4
+                continue
+            elif wire in _FIXED_SIZE:
+                end = pos + _FIXED_SIZE[wire]
                 if end > n:
                     raise DecodeError(f"field {field} runs past the end")
-                if field == 7:
-                    parts[7].append(data[pos:end])
+                if wire == _FIXED64 and field == 2:
+                    (t_ns,) = _Q.unpack_from(data, pos)
+                elif wire == _FIXED64 and field == 4:
+                    (rate,) = _D.unpack_from(data, pos)
+                elif (wire == _FIXED64 and field in (5, 6)) or (wire == _FIXED32 and field == 7):
+                    spans[field - 5].append((pos, end))  # one element of a field written unpacked
                 elif 1 <= field <= 8:
-                    raise DecodeError(f"field {field} is not 32-bit")
-                pos = end
+                    raise DecodeError(f"field {field} has wire type {wire}")
             else:  # groups (3, 4) are not in proto3; 6 and 7 are not wire types
                 raise DecodeError(f"wire type {wire} of field {field}")
-        arrays = []
-        for field, dtype in ((5, _I64), (6, _F64), (7, _U32)):
-            chunks = parts[field]
-            raw = chunks[0] if len(chunks) == 1 else b"".join(chunks)
-            if len(raw) % dtype.itemsize:
-                raise DecodeError(f"field {field} holds {len(raw)} bytes, not whole values")
-            arrays.append(np.frombuffer(raw, dtype))
+            pos = end
+        t = _array(data, spans[0], _I64, 5)
+        x = _array(data, spans[1], _F64, 6)
+        flags = _array(data, spans[2], _U32, 7)
         text = scale.decode("utf-8")
     except IndexError:
         raise DecodeError("message cut short") from None
     except UnicodeDecodeError as exc:
         raise DecodeError(f"scale is not UTF-8: {exc}") from None
-    t, x, flags = arrays
     if t.size != x.size:
         raise DecodeError(f"{t.size} sample times but {x.size} forces")
     if flags.size and flags.size != x.size:
