@@ -5,10 +5,10 @@ import sqlite3
 import subprocess
 import sys
 
+from conftest import official_message_class
 from mcap.reader import make_reader
 
 from services.acquire.sources import sim_sessions
-from shared import messages as m
 from shared.config import Settings
 from shared.keys import KEYS
 
@@ -58,8 +58,14 @@ def test_up_weighs_every_simulated_cow_and_records_everything(tmp_path, hub_endp
         topics = {c.topic for c in summary.channels.values()}
         assert {samples_key, KEYS["tags"].expr("demo", "scale1"), KEYS["crossings"].expr("demo", "scale1"),
                 KEYS["weights"].expr("demo", "scale1")} <= topics
-        batches = [m.decode(m.SampleBatch, msg.data)
-                   for _, _, msg in reader.iter_messages(topics=[samples_key], log_time_order=False)]
+        # The store records raw samples as protobuf: decoded from the file's own schema by the
+        # official library.
+        batches, classes = [], {}
+        for sch, ch, msg in reader.iter_messages(topics=[samples_key], log_time_order=False):
+            assert (sch.encoding, ch.message_encoding) == ("protobuf", "protobuf")
+            if sch.id not in classes:
+                classes[sch.id] = official_message_class(sch.data, sch.name)
+            batches.append(classes[sch.id].FromString(msg.data))
     assert [b.seq for b in batches] == list(range(len(batches))), "sequence gap in raw samples"
     index = 0
     for b in batches:
