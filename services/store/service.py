@@ -163,7 +163,7 @@ def read_back(folder: Path, seen: _Seen, files: int = SEED_FILES) -> Recorded:
         report = ReadReport()
         try:
             for rec in read_records(path, report=report):
-                if rec.message_encoding == MESSAGE_ENCODING_PROTOBUF:  # a sample batch
+                if rec.message_encoding == MESSAGE_ENCODING_PROTOBUF and rec.schema == m.SampleBatch.SCHEMA:
                     f = samples_pb.decode_fields(rec.data)
                     head = _Header(seq=f.seq, t_ns=f.t_ns)
                     ext = _Extent(t_ns=f.t_ns, first_index=f.first_index, n_samples=f.sample_t_ns.size)

@@ -14,7 +14,15 @@ from mcap.reader import make_reader
 from shared import messages as m
 from shared import samples_pb as pb
 from shared.keys import KEYS
-from shared.recording import McapWriter, ReadReport, SampleArrays, raw_inputs, read_records, recover
+from shared.recording import (
+    McapWriter,
+    ReadReport,
+    SampleArrays,
+    raw_inputs,
+    read_records,
+    recover,
+    transcode_for_recording,
+)
 
 TOPIC = KEYS["samples"].expr("hof", "w1")
 INT64 = st.integers(-(2**63), 2**63 - 1)
@@ -217,3 +225,15 @@ def test_raw_inputs_read_json_and_protobuf_batches_alike(tmp_path):
     with open(fixed, "rb") as f:
         (sch,) = make_reader(f).get_summary().schemas.values()
     assert (sch.name, sch.encoding, sch.data) == (pb.SCHEMA_NAME, "protobuf", pb.FILE_DESCRIPTOR_SET)
+
+
+def test_the_store_transcodes_good_batches_and_keeps_anything_else_as_it_came():
+    b = m.SampleBatch(seq=1, t_ns=5, scale="w1", rate_hz=100.0, sample_t_ns=[5, 6], force_kg=[None, 2.5])
+    encoding, data = transcode_for_recording(b.SCHEMA, m.encode(b))
+    assert encoding == "protobuf" and pb.decode(data) == b
+    tag = m.TagRead(seq=1, t_ns=5, scale="w1", tag="982000000000001")
+    bad = b'{"seq": 2, "t_ns": 5, "scale": "w1", "rate_hz": 100.0, "sample_t_ns": [1], "force_kg": []}'
+    huge = m.encode(m.SampleBatch(seq=2**64 - 1, t_ns=5, scale="w1", rate_hz=1.0, sample_t_ns=[], force_kg=[]))
+    for schema, payload in ((tag.SCHEMA, m.encode(tag)), (b.SCHEMA, bad), (b.SCHEMA, b"not json"),
+                            (b.SCHEMA, huge)):
+        assert transcode_for_recording(schema, payload) == ("json", payload)
