@@ -3,7 +3,9 @@
 Each message type has a versioned schema name (``walkweigh.<Type>/<version>``). One codec
 (``msgspec`` JSON) produces both the bytes that travel on Zenoh and the JSON Schema that the
 MCAP recorder registers, so a recording describes exactly what the bus carried and any
-jsonschema-aware reader (Foxglove, ``@mcap/core``) can open it without this code.
+jsonschema-aware reader (Foxglove, ``@mcap/core``) can open it without this code. Raw sample
+batches alone are recorded in protobuf instead (:mod:`shared.samples_pb`, same fields), so
+that they are read back into arrays without a Python object per sample.
 
 Conventions
 -----------
