@@ -21,6 +21,7 @@ from __future__ import annotations
 import logging
 import struct
 import time
+from collections import Counter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -403,11 +404,12 @@ def _indexed_records(f: BinaryIO, summary: Summary, topics: list[str] | None) ->
     The same records, in the same order, as ``SeekingReader.iter_messages(log_time_order=False)``
     gives (a test holds them equal), at a fraction of the cost: mcap's reader builds a Python
     object per record and passes each message through a queue, ~20 us a message, a fifth of
-    the time ``walkweigh process`` took for a day.  Chunk records are read and decompressed by
-    mcap's own code.  The chunk index must list, in file order and without overlap, chunk
-    records of the lengths it gives (else ``ValueError`` before any message); a chunk is
-    parsed whole before its messages are given, so a damaged one (whatever its decompressor
-    raises) gives none, and the caller can go on in file order from the chunks before it.
+    the time ``walkweigh process`` took for a day.  Chunk records are read, decompressed and
+    checked against their CRC by mcap's own code.  The chunk index must list, in file order and
+    without overlap, chunk records of the lengths it gives (else ``ValueError`` before any
+    message); a chunk is parsed whole before its messages are given, so a damaged one (whatever
+    its decompressor or the CRC check raises) gives none, and the caller can go on in file
+    order from the chunks before it.
     """
     channels = {}
     for cid, ch in summary.channels.items():
@@ -424,7 +426,9 @@ def _indexed_records(f: BinaryIO, summary: Summary, topics: list[str] | None) ->
         end = index.chunk_start_offset + index.chunk_length
     for index in summary.chunk_indexes:
         f.seek(index.chunk_start_offset + _RECORD_HEAD.size)
-        stream, size = get_chunk_data_stream(Chunk.read(ReadDataStream(f)))
+        # the CRC of every chunk is checked: a flipped bit in a packed float is still a valid
+        # float, and a silently wrong sample must not reach a weight (~0.1 s a day)
+        stream, size = get_chunk_data_stream(Chunk.read(ReadDataStream(f)), validate_crc=True)
         data = stream.read(size)
         found: list[Record] = []
         pos = 0
@@ -465,6 +469,20 @@ class ReadReport:
     truncated: bool = False
     error: str = ""
     skipped: int = 0
+
+
+def _identity(rec: Record) -> tuple[str, int, int, bytes]:
+    return rec.topic, rec.log_time_ns, rec.publish_time_ns, rec.data
+
+
+def _given(f: BinaryIO, reader, topics: list[str] | None, n: int) -> Counter:
+    """The first ``n`` records the indexed reader gave (it gives them again, in the same order)."""
+    given: Counter = Counter()
+    for k, rec in enumerate(_indexed_records(f, reader.get_summary(), topics), 1):
+        given[_identity(rec)] += 1
+        if k == n:  # before asking for more: the next chunk is the damaged one
+            break
+    return given
 
 
 def read_records(path: str | Path, topics: list[str] | None = None,
@@ -508,14 +526,18 @@ def read_records(path: str | Path, topics: list[str] | None = None,
         report.truncated = True
         log.warning("%s has no valid summary or a damaged chunk (%s): reading complete chunks only",
                     path, first)
+        given = _given(f, reader, topics, done) if done else Counter()
+        f.seek(0)
         wanted = set(topics) if topics else None
         try:
-            for rec in _records(NonSeekingReader(f).iter_messages(log_time_order=False)):
+            for rec in _records(NonSeekingReader(f, validate_crcs=True).iter_messages(log_time_order=False)):
                 if wanted is None or rec.topic in wanted:
-                    # Both readers go in file order: what the indexed one already gave, before
-                    # it met the damage, is not given again.
-                    if done:
-                        done -= 1
+                    # What the indexed reader already gave, before it met the damage, is not
+                    # given again (matched by identity, not by count: the damage can make the
+                    # stream reader see a message that is not one, e.g. a flipped opcode)
+                    key = _identity(rec)
+                    if given[key]:
+                        given[key] -= 1
                         continue
                     yield rec
         except Exception as exc:  # noqa: BLE001 - a cut or damaged file raises many kinds

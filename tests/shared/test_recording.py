@@ -169,3 +169,47 @@ def test_raw_inputs_order_by_time_also_with_a_time_beyond_int64(tmp_path):
         firsts = [int(g.t_ns[0]) if isinstance(g, SampleArrays) else g.t_ns for g in got]
         assert firsts[:4] == [_batch(1).t_ns, _batch(2).t_ns, _batch(2).t_ns, _batch(3).t_ns]
         assert got[-1].t_ns == 2**70
+
+
+@pytest.mark.parametrize("compression", ["zstd", "none"])
+def test_a_flipped_bit_in_a_chunk_never_gives_a_changed_sample(tmp_path, compression):
+    """Packed floats have no redundancy: a flipped bit is still a valid force. The chunk CRC is
+    checked, so a damaged chunk gives no message (counted as truncation), never an altered one."""
+    import random
+
+    from mcap.writer import CompressionType, Writer
+
+    from shared.recording import encode_for_recording, raw_inputs
+
+    path = tmp_path / "good.mcap"
+    sid_name, sid_data = samples_pb.SCHEMA_NAME, samples_pb.FILE_DESCRIPTOR_SET
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=2048, compression=CompressionType[compression.upper()])
+        w.start()
+        cid = w.register_channel(TOPIC, "protobuf", w.register_schema(sid_name, "protobuf", sid_data))
+        for i in range(200):
+            b = _batch(i)
+            enc, data = encode_for_recording(b)
+            assert enc == "protobuf"
+            w.add_message(cid, log_time=b.t_ns, publish_time=b.t_ns, sequence=i, data=data)
+        w.finish()
+    good = path.read_bytes()
+    with open(path, "rb") as f:
+        chunks = [(c.chunk_start_offset, c.chunk_start_offset + c.chunk_length)
+                  for c in make_reader(f).get_summary().chunk_indexes]
+    rng = random.Random(3)
+    bad = tmp_path / "bad.mcap"
+    damaged = 0
+    for _ in range(150):
+        a, b = rng.choice(chunks)
+        pos = rng.randrange(a + 40, b)  # the chunk's data, past its header fields
+        buf = bytearray(good)
+        buf[pos] ^= 1 << rng.randrange(8)
+        bad.write_bytes(bytes(buf))
+        report = ReadReport()
+        got = list(raw_inputs(bad, report, arrays=True))
+        damaged += report.truncated
+        for batch in got:
+            i = (int(batch.t_ns[0]) - 1_700_000_000 * 10**9) // 10**8
+            assert batch.force_kg.tolist() == _batch(int(i)).force_kg, "a changed sample came through"
+    assert damaged > 100, "the flips did not reach the chunks"
