@@ -164,9 +164,10 @@ class SegmenterParams:
         then not marked by it), in [0, 1]: 1 = in a crowd the next cow walks at this cow's
         pace, so she was on for this cow's whole step-on-to-read time before her read.
     expected_read_gap_rel : float
-        In a section that follows another cow's (a read before hers in the episode), the chosen
-        interval must start within this multiple of the time between that read and hers after
-        her own read (a later start is where the next cow, whose read was missed, stands), > 0.
+        In a section that follows another cow's (a read before hers in the episode) whose
+        section had a plateau weighing like that cow, the chosen interval must start within this
+        multiple of the time between that read and hers after her own read (a later start is
+        where the next cow, whose read was missed, stands), > 0.
     plateau_split_rel : float
         The two halves of a chosen interval must have means within this fraction of the
         level (reference weight, else the interval mean), in (0, 1].
