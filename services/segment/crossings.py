@@ -71,7 +71,17 @@ like the cow:
   cow's, whose section had a plateau weighing like that cow (she stood alone, so she was not
   followed too tightly), the interval must start within ``expected_read_gap_rel`` of the
   previous read-to-read gap after her read; otherwise "unweighable" (a weight on the wrong cow
-  costs more than none).
+  costs more than none);
+- a pass refused so, whose cow has a reference weight, gets a second look: at a slow walk in a
+  crowd the legs step on and off one by one, the overlap stages around her "2" weigh like it
+  and no transient or mean shift marks it; but while she stands alone a lifted hoof moves
+  load to her other hooves on the platform, while a straddling cow moves it between platform
+  and ground, so the load's swing changes where her "2" starts and ends
+  (``swing_shift_curve``, ``swing_ratio``). The load is cut there too (no merge across those
+  cuts), every rule above is applied again, and of the acceptable stretches the one that
+  weighs closest to her reference is taken -- only if no other weighs within
+  ``swing_unique_rel`` of it and it stays within ``plateau_tol_rel`` of its median
+  throughout.
 
 Everything depends only on sample values, sample timestamps and tag timestamps: the decision
 points (episode edges, section ends, peak-search windows) are functions of the data, and the
@@ -93,13 +103,14 @@ from services.segment.detector import (
     SlidingDftMagnitude,
     find_transients,
     mean_shift_curve,
+    swing_shift_curve,
 )
 from services.segment.filters import BlockWindowSum, ZeroFrequencyFilter, window_samples
 
 __all__ = ["Crossing", "Segmenter", "SegmenterParams", "Subsection", "WholeCowCost"]
 
 # boundaries that are physical transients ("cut": a cow's step-on found from her tag read)
-_REAL_EDGES = ("peak", "empty", "cut")
+_REAL_EDGES = ("peak", "empty", "cut", "swing")
 
 
 @dataclass(frozen=True)
@@ -176,6 +187,18 @@ class SegmenterParams:
         gradual transients the detector misses, s; ``None`` = twice the detector window
         (1 s at the defaults: gait swings average out), 0 = off, else at least the
         detector window.
+    swing_ratio : float
+        Second look at a refused pass with a reference weight: the load is also cut where
+        its standard deviation over ``slow_detector_s`` changes by this factor between the
+        two windows (a straddling stage meets a standing one, ``swing_shift_curve``), no
+        merge across those cuts, and the stretch that weighs closest to the reference is
+        taken; > 1, or 0 = off.
+    swing_floor_rel : float
+        Standard deviation below which a window counts as still in that search, fraction
+        of the load level, >= 0.
+    swing_unique_rel : float
+        In that search, refused when a second stretch weighs within this fraction of the
+        reference, in (0, 1).
     search : str
         Where the transients are: ``"dft"`` (thesis Fig. 5.4, ``|X(1)|`` of a sliding DFT)
         or ``"meanshift"`` (two-window mean-shift change-point scan); the cost is the same.
@@ -206,6 +229,9 @@ class SegmenterParams:
     plateau_split_rel: float = 0.05
     expected_read_gap_rel: float = 1.0
     slow_detector_s: float | None = None
+    swing_ratio: float = 2.5
+    swing_floor_rel: float = 0.01
+    swing_unique_rel: float = 0.05
 
     def __post_init__(self) -> None:
         def positive(name: str) -> None:
@@ -261,6 +287,12 @@ class SegmenterParams:
             raise ValueError(
                 f"slow_detector_s={self.slow_s} must be 0 (off) or at least "
                 f"detector_window_s={self.detector_s}")
+        non_negative("swing_ratio")
+        non_negative("swing_floor_rel")
+        if 0 < self.swing_ratio <= 1:
+            raise ValueError(f"swing_ratio must be > 1 or 0 (off), got {self.swing_ratio!r}")
+        if not 0 < self.swing_unique_rel < 1:
+            raise ValueError(f"swing_unique_rel must be in (0, 1), got {self.swing_unique_rel!r}")
         if not 0 <= self.merge_rel < 1:
             raise ValueError(f"merge_rel must be in [0, 1), got {self.merge_rel!r}")
         if 2 * self.edge_guard_s >= self.min_alone_s:
@@ -981,7 +1013,7 @@ class Segmenter:
 
     # ---------------------------------------------------------- analysis
     def _decide(self, ep: _Episode, b: int, right_kind: str, ref: float | None,
-                read_at: int | None, merge: bool) -> tuple:
+                read_at: int | None, merge: bool, swing: bool = False) -> tuple:
         """The choice of ``_close`` (no side effects).
 
         ``merge=False`` keeps the pieces between transients apart (see ``_subsections``).
@@ -993,7 +1025,7 @@ class Segmenter:
         lo_kind = ep.left if lo == ep.start else "clip"
         hi_kind = (ep.right or "clip") if ep.end is not None and hi == ep.end else "clip"
         forced = [ep.sec_cut] if lo < ep.sec_cut < hi and ep.sec_cut != ep.start else []
-        subs, peaks, level = self._subsections(ep, lo, hi, lo_kind, hi_kind, forced, merge)
+        subs, peaks, level = self._subsections(ep, lo, hi, lo_kind, hi_kind, forced, merge, swing)
         # The next cow's tag is read some time after she stepped on (the antenna sits
         # mid-platform, the tag is on her ear), so the read is not where this cow's stretch
         # ends: that is the next cow's step-on, the last transient before the read across
@@ -1023,7 +1055,7 @@ class Segmenter:
         if b_cut != b:
             # the two step-ons bound this cow's stretch: no subsection may straddle them
             subs, _, _ = self._subsections(ep, lo, hi, lo_kind, hi_kind, [*forced, b_cut],
-                                           merge)
+                                           merge, swing)
         mine = [s for s in subs if ep.sec_cut <= (s.start + s.end) // 2 < b_cut]
         if read_at is not None:
             # the antenna is near mid-platform and the hind hooves are a body length behind
@@ -1032,7 +1064,8 @@ class Segmenter:
             # where a cow whose read was missed may have stood alone before her
             mine = [self._clip_core(ep, sub, read_at + self._guard) for sub in mine]
         crowded = ep.n_reads >= 2
-        chosen, reason = self._choose(mine, ref, crowded, follows=ep.sec_left == "tag")
+        chosen, reason = self._choose(mine, ref, crowded, follows=ep.sec_left == "tag",
+                                      closest=swing)
         unseen_step_on = crowded and b_cut == b and hind_on is not None
         if chosen is None and unseen_step_on and ref is not None:
             chosen, reason = self._after_hind_on(ep, mine, hind_on, a if read_at is None else read_at,
@@ -1111,6 +1144,21 @@ class Segmenter:
             d2 = self._decide(ep, b, right_kind, ref, read_at, merge=False)
             if d2[0] is not None and self._flat(ep, d2[0]):
                 d = (d2[0], "unmerged: " + d2[1], *d2[2:])
+        if d[0] is None and ref is not None and self.params.swing_ratio > 0:
+            # At a slow walk in a crowd the legs step on and off one by one and the stages
+            # around her "2" weigh like it: no transient, no mean shift marks it, but the
+            # swing does (see swing_shift_curve). Cut there too and take the stretch that
+            # weighs closest to her, if no other comes close and it is flat throughout.
+            d3 = self._decide(ep, b, right_kind, ref, read_at, merge=True, swing=True)
+            whole = (next((m for m in d3[2] if m.start == d3[0].start), None)
+                     if d3[0] is not None else None)
+            if whole is not None and self._flat(ep, whole):
+                d = (d3[0], f"cut where the swing changes (first: {d[1]}): {d3[1]}", *d3[2:])
+            else:
+                why = d3[1] if d3[0] is None else (
+                    d3[1] + f"; but its load leaves {self.params.plateau_tol_rel:.0%} of its "
+                    "median: not one stage")
+                d = (None, f"{d[1]}; cut where the swing changes too: {why}", *d[2:])
         chosen, reason, mine, crowded, b_cut, plateau_s, peaks = d
         ep.sec_alone_seen = plateau_s > 0  # chosen before the last checks
         for pk in peaks:
@@ -1285,7 +1333,7 @@ class Segmenter:
         return float(after.mean() - before.mean())
 
     def _subsections(self, ep: _Episode, lo: int, hi: int, lo_kind: str, hi_kind: str,
-                     forced: list[int], merge: bool = True
+                     forced: list[int], merge: bool = True, swing: bool = False
                      ) -> tuple[list[Subsection], list[int], float]:
         p = self.params
         f = np.array(self._f[lo - self._base : hi - self._base]) - ep.zero_kg
@@ -1306,9 +1354,18 @@ class Segmenter:
                 ms, p.transient_prominence_rel * level, min_distance=self._slow)]
             near = self._ld // 2
             peaks = sorted(peaks + [k for k in slow if all(abs(k - q) > near for q in peaks)])
+        swings: set[int] = set()
+        if swing and self._slow > 1:
+            sw = swing_shift_curve(f, self._slow, p.swing_floor_rel * level)
+            found = [int(k) + lo for k in find_transients(sw, math.log(p.swing_ratio),
+                                                            min_distance=self._slow)]
+            near = self._ld // 2
+            swings = {k for k in found if all(abs(k - q) > near for q in peaks)}
+            peaks = sorted([*peaks, *swings])
         raw_peaks = peaks
         peaks = [k for k in peaks if all(abs(k - c) > self._guard for c in forced)]
-        inner = sorted([(k, "peak") for k in peaks] + [(c, "cut") for c in forced])
+        inner = sorted([(k, "swing" if k in swings else "peak") for k in peaks]
+                       + [(c, "cut") for c in forced])
         bounds = [(lo, lo_kind), *inner, (hi, hi_kind)]
         # a peak that sits on the episode edge is that edge's own transient
         bounds = [bd for n, bd in enumerate(bounds)
@@ -1344,7 +1401,7 @@ class Segmenter:
         # §5.2: where a transition point does not exist, neighbours weigh alike: merge them
         while merge and len(subs) > 1 and p.merge_rel > 0:
             diffs = [abs(subs[n].mean_kg - subs[n + 1].mean_kg) for n in range(len(subs) - 1)]
-            diffs = [dd if math.isfinite(dd) and subs[n].right != "cut" else math.inf
+            diffs = [dd if math.isfinite(dd) and subs[n].right not in ("cut", "swing") else math.inf
                      for n, dd in enumerate(diffs)]
             n = int(np.argmin(diffs))
             if not diffs[n] < p.merge_rel * level:
@@ -1354,7 +1411,7 @@ class Segmenter:
         return subs, raw_peaks, level
 
     def _choose(self, mine: list[Subsection], ref: float | None, crowded: bool,
-                follows: bool = False) -> tuple[Subsection | None, str]:
+                follows: bool = False, closest: bool = False) -> tuple[Subsection | None, str]:
         p = self.params
         verdicts = [(s, *self.cost.judge(s, ref)) for s in mine]
         ok = [s for s, good, _ in verdicts if good]
@@ -1380,6 +1437,15 @@ class Segmenter:
                           "between them: a lone cow has one \"2\" stage, so a second cow "
                           "crossed (missed tag read?); not weighed rather than risk the "
                           "wrong cow")
+        if ref is not None and closest:
+            ok.sort(key=lambda s: abs(s.mean_kg - ref))
+            if len(ok) > 1 and abs(ok[1].mean_kg - ref) <= p.swing_unique_rel * ref:
+                return None, (f"{len(ok)} stretches between swing changes weigh within "
+                              f"{p.swing_unique_rel:.0%} of reference {ref:.0f} kg ("
+                              + ", ".join(f"{s.mean_kg:.0f}" for s in ok[:2])
+                              + " kg): which is her \"2\" is not known, not weighed")
+            return ok[0], (f"closest to reference {ref:.0f} kg of {len(ok)} stretch(es) >= "
+                           f"{p.min_alone_s} s, none other within {p.swing_unique_rel:.0%}")
         if ref is not None:
             chosen = ok[-1]  # §5.2: several match -> the rightmost is stage "2"
             return chosen, (f"rightmost of {len(ok)} subsection(s) >= {p.min_alone_s} s matching "

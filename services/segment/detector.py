@@ -32,6 +32,8 @@ between transients is one whole cow is judged elsewhere (``crossings.WholeCowCos
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from services.segment.filters import BlockWindowSum
@@ -283,6 +285,64 @@ def mean_shift_curve(x: np.ndarray, half: int) -> np.ndarray:
     left = (c[k] - c[k - half]) / half
     nbad = bad[k + half] - bad[k - half]
     out[k] = np.where(nbad == 0, np.abs(right - left), np.nan)
+    return out
+
+
+def swing_shift_curve(x: np.ndarray, half: int, floor: float) -> np.ndarray:
+    """Two-window change of the load's swing: where a straddling stage meets a standing one.
+
+    While one cow stands on the platform with all four legs, a lifted hoof moves its load to
+    her other hooves, all on the platform, so the total hardly swings; while a cow straddles
+    an edge, the same gait moves load between the platform and the ground and the total
+    swings by a large part of a hoof's load.  At a slow walk the legs step on and off one by
+    one over a stride and the mean hardly changes between such stages, but the swing does.
+
+    Parameters
+    ----------
+    x : numpy.ndarray, shape (n,)
+        Signal, kg (filtered load); NaN makes every window that holds it NaN.
+    half : int
+        Samples in each of the two windows, >= 2.
+    floor : float
+        Standard deviation below which a window counts as still, kg (>= 0): the ratio of
+        two still windows is noise, not a change of stage.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n,), float64
+        ``out[k] = |log(max(s_r, floor) / max(s_l, floor))|`` with ``s_l``, ``s_r`` the
+        standard deviations of ``x[k - half:k]`` and ``x[k:k + half]``, for
+        ``half <= k <= n - half``; NaN elsewhere.
+
+    Raises
+    ------
+    ValueError
+        If ``half < 2`` or ``floor`` is negative or not finite.
+    """
+    if half < 2:
+        raise ValueError(f"half must be >= 2, got {half!r}")
+    if not (math.isfinite(floor) and floor >= 0):
+        raise ValueError(f"floor must be finite and >= 0, got {floor!r}")
+    v = np.asarray(x, dtype=np.float64).ravel()
+    out = np.full(v.size, np.nan)
+    if v.size < 2 * half:
+        return out
+    ok = np.isfinite(v)
+    z = np.where(ok, v - (v[ok].mean() if ok.any() else 0.0), 0.0)
+    c1 = np.concatenate(([0.0], np.cumsum(z)))
+    c2 = np.concatenate(([0.0], np.cumsum(z * z)))
+    bad = np.concatenate(([0], np.cumsum(~ok)))
+    k = np.arange(half, v.size - half + 1)
+
+    def std(i0: np.ndarray, i1: np.ndarray) -> np.ndarray:
+        m = (c1[i1] - c1[i0]) / half
+        return np.sqrt(np.maximum((c2[i1] - c2[i0]) / half - m * m, 0.0))
+
+    eps = max(floor, 1e-12)
+    left = np.maximum(std(k - half, k), eps)
+    right = np.maximum(std(k, k + half), eps)
+    nbad = bad[k + half] - bad[k - half]
+    out[k] = np.where(nbad == 0, np.abs(np.log(right / left)), np.nan)
     return out
 
 

@@ -604,15 +604,15 @@ def test_missed_read_of_the_next_cow_does_not_give_her_plateau_to_the_first():
 
 
 
-def _sim_crossings(seed, herd_seed, group, params=None):
+def _sim_crossings(seed, herd_seed, group, params=None, **segmenter):
     """A seeded simulator session of six cows of a herd (the walkweigh evaluate layout),
-    segmented with the true weights as references."""
+    segmented with the true weights as references (``segmenter``: SegmenterParams fields)."""
     from services.acquire.simulator import SimParams, make_herd, simulate_session
 
     herd = make_herd(herd_seed, 54)[6 * group : 6 * group + 6]
     s = simulate_session(seed, n_cows=6, params=params or SimParams(), herd=herd)
     refs = dict(herd)
-    seg = Segmenter(SegmenterParams(rate_hz=s.rate_hz), refs.get)
+    seg = Segmenter(SegmenterParams(rate_hz=s.rate_hz, **segmenter), refs.get)
     out = []
     for t, tag in sorted((s.t0_ns + int(round(x * 1e9)), tag)
                          for x, tag in zip(s.tag_t_s, s.tag_ids, strict=True)):
@@ -738,3 +738,33 @@ def test_next_cow_with_a_missed_read_does_not_lend_her_stretch_to_the_cow_before
 def test_expected_read_gap_must_be_positive():
     with pytest.raises(ValueError, match="expected_read_gap_rel"):
         SegmenterParams(expected_read_gap_rel=0.0)
+
+
+@pytest.mark.parametrize("session, cow_index", [(13040, 3), (2032, 0)])
+def test_slow_crowd_alone_stage_is_found_where_the_swing_stops(session, cow_index):
+    # Development sessions 13040 (cow 3, 0.24 m/s, alone 43.6-46.6 s) and 2032 (cow 0,
+    # 0.30 m/s, alone 9.3-12.0 s): the legs of her and her neighbours step on and off one by
+    # one, the stages around her "2" weigh like it and neither detector marks its ends, so
+    # she was refused (no subsection matched, or one ran from her "2" into the next stage).
+    # Her "2" is where the load stops swinging.
+    s, out = _sim_crossings(session, session // 1000, (session % 1000) // 10)
+    cow = s.cows[cow_index]
+    (c,) = [c for c in out if c.tag == cow.tag]
+    assert c.status in ("ok", "long") and "swing" in c.reason, c.reason
+    a, b = (c.t_start_ns - s.t0_ns) / 1e9, (c.t_end_ns - s.t0_ns) / 1e9
+    tol = 1.0 / s.rate_hz
+    assert any(lo - tol <= a and b <= hi + tol for lo, hi in cow.alone_full_s), (a, b)
+    assert abs(c.samples_kg.mean() - cow.weight_kg) < 0.01 * cow.weight_kg
+    # without the swing search the same pass is refused (the rule is what weighs her)
+    _, off = _sim_crossings(session, session // 1000, (session % 1000) // 10, swing_ratio=0)
+    (c0,) = [c for c in off if c.tag == cow.tag]
+    assert c0.status == "unweighable", c0.reason
+
+
+def test_swing_search_parameters_are_checked():
+    for bad in (dict(swing_ratio=1.0), dict(swing_ratio=-2.0), dict(swing_floor_rel=-0.1),
+                dict(swing_unique_rel=0.0), dict(swing_unique_rel=1.0),
+                dict(swing_ratio=float("nan"))):
+        with pytest.raises(ValueError, match="swing"):
+            SegmenterParams(**bad)
+    assert SegmenterParams(swing_ratio=0).swing_ratio == 0

@@ -10,6 +10,7 @@ from services.segment.detector import (
     SlidingDftMagnitude,
     find_transients,
     mean_shift_curve,
+    swing_shift_curve,
 )
 from services.segment.filters import ZeroFrequencyFilter, window_samples
 
@@ -195,6 +196,42 @@ def test_mean_shift_curve_equals_direct_definition(half):
     assert int(np.nanargmax(ms)) == 100 and ms[100] == pytest.approx(30.0)
     with pytest.raises(ValueError):
         mean_shift_curve(x, 0)
+
+
+@pytest.mark.parametrize("half", [2, 9, 50])
+def test_swing_shift_curve_equals_direct_definition(half):
+    x = _signal(5, n=400)
+    x[77] = np.nan
+    floor = 0.3
+    out = swing_shift_curve(x, half, floor)
+    for k in range(x.size):
+        if half <= k <= x.size - half and np.isfinite(x[k - half : k + half]).all():
+            left = max(x[k - half : k].std(), floor)
+            right = max(x[k : k + half].std(), floor)
+            assert out[k] == pytest.approx(abs(np.log(right / left)), rel=1e-6, abs=1e-9)
+        else:
+            assert np.isnan(out[k])
+
+
+def test_swing_shift_curve_marks_where_a_swinging_load_turns_still():
+    # 700 kg swinging by +-100 kg (a cow straddling an edge), then standing still at the
+    # same mean: no mean shift, but the swing stops at sample 300
+    rng = np.random.default_rng(4)
+    n = np.arange(600)
+    x = 700.0 + np.where(n < 300, 100.0 * np.sin(2 * np.pi * n / 50), 0.0) + rng.normal(0, 1, 600)
+    sw = swing_shift_curve(x, 100, floor=7.0)
+    assert abs(int(np.nanargmax(sw)) - 300) <= 5
+    assert np.nanmax(sw) > np.log(5)
+    assert np.nanmax(mean_shift_curve(x, 100)) < 0.2 * np.nanmax(np.abs(x - 700))
+    # two still windows compare as equal: below the floor, noise is no change of stage
+    still = 700.0 + rng.normal(0, 1, 600)
+    assert np.nanmax(swing_shift_curve(still, 100, floor=7.0)) == 0.0
+    with pytest.raises(ValueError):
+        swing_shift_curve(x, 1, 1.0)
+    with pytest.raises(ValueError):
+        swing_shift_curve(x, 10, -1.0)
+    with pytest.raises(ValueError):
+        swing_shift_curve(x, 10, float("nan"))
 
 
 @settings(max_examples=200, deadline=None)
