@@ -80,8 +80,9 @@ like the cow:
   (``swing_shift_curve``, ``swing_ratio``). The load is cut there too (no merge across those
   cuts), every rule above is applied again, and of the acceptable stretches the one that
   weighs closest to her reference is taken -- only if no other weighs within
-  ``swing_unique_rel`` of it and it stays within ``plateau_tol_rel`` of its median
-  throughout.
+  ``swing_unique_rel`` of it (else the one among those whose stillest ``min_alone_s`` swings
+  ``swing_ratio`` times less than the others', if one does) and it stays within
+  ``plateau_tol_rel`` of its median throughout.
 
 Everything depends only on sample values, sample timestamps and tag timestamps: the decision
 points (episode edges, section ends, peak-search windows) are functions of the data, and the
@@ -197,8 +198,9 @@ class SegmenterParams:
         Standard deviation below which a window counts as still in that search, fraction
         of the load level, >= 0.
     swing_unique_rel : float
-        In that search, refused when a second stretch weighs within this fraction of the
-        reference, in (0, 1).
+        In that search, when a second stretch weighs within this fraction of the reference,
+        the one whose stillest ``min_alone_s`` swings ``swing_ratio`` times less than the
+        others' is taken, and none if no one does, in (0, 1).
     search : str
         Where the transients are: ``"dft"`` (thesis Fig. 5.4, ``|X(1)|`` of a sliding DFT)
         or ``"meanshift"`` (two-window mean-shift change-point scan); the cost is the same.
@@ -1064,8 +1066,9 @@ class Segmenter:
             # where a cow whose read was missed may have stood alone before her
             mine = [self._clip_core(ep, sub, read_at + self._guard) for sub in mine]
         crowded = ep.n_reads >= 2
+        stillness = (lambda sub: self._stillest(ep, sub)) if swing else None
         chosen, reason = self._choose(mine, ref, crowded, follows=ep.sec_left == "tag",
-                                      closest=swing)
+                                      stillness=stillness)
         unseen_step_on = crowded and b_cut == b and hind_on is not None
         if chosen is None and unseen_step_on and ref is not None:
             chosen, reason = self._after_hind_on(ep, mine, hind_on, a if read_at is None else read_at,
@@ -1291,6 +1294,21 @@ class Segmenter:
                           "plateau, not weighed")
         return chosen, reason
 
+    def _stillest(self, ep: _Episode, sub: Subsection) -> float:
+        """Smallest standard deviation of the filtered load over ``min_alone_s`` in ``sub``, kg.
+
+        ``inf`` when ``sub`` is shorter or holds a non-finite sample.
+        """
+        n = self.cost.min_len
+        f = np.array(self._f[sub.start - self._base : sub.end - self._base]) - ep.zero_kg
+        if f.size < n or not np.isfinite(f).all():
+            return math.inf
+        f -= f.mean()
+        c1 = np.concatenate(([0.0], np.cumsum(f)))
+        c2 = np.concatenate(([0.0], np.cumsum(f * f)))
+        m = (c1[n:] - c1[:-n]) / n
+        return float(np.sqrt(np.maximum((c2[n:] - c2[:-n]) / n - m * m, 0.0)).min())
+
     def _flat(self, ep: _Episode, sub: Subsection) -> bool:
         """True if the filtered load on ``sub``'s core never leaves ``plateau_tol_rel`` of its median.
 
@@ -1411,7 +1429,16 @@ class Segmenter:
         return subs, raw_peaks, level
 
     def _choose(self, mine: list[Subsection], ref: float | None, crowded: bool,
-                follows: bool = False, closest: bool = False) -> tuple[Subsection | None, str]:
+                follows: bool = False, stillness: Callable[[Subsection], float] | None = None
+                ) -> tuple[Subsection | None, str]:
+        """The subsection that is her "2", or ``None`` and why (the cost and §5.2's rules).
+
+        ``stillness`` (the swing search, see ``_close``): the acceptable stretch that weighs
+        closest to ``ref`` is taken instead of the rightmost; when several weigh within
+        ``swing_unique_rel`` of it, the one whose stillest ``min_alone_s`` swings at least
+        ``swing_ratio`` times less than any other (she stands alone there, the others
+        straddle an edge), else none.
+        """
         p = self.params
         verdicts = [(s, *self.cost.judge(s, ref)) for s in mine]
         ok = [s for s, good, _ in verdicts if good]
@@ -1437,8 +1464,16 @@ class Segmenter:
                           "between them: a lone cow has one \"2\" stage, so a second cow "
                           "crossed (missed tag read?); not weighed rather than risk the "
                           "wrong cow")
-        if ref is not None and closest:
+        if ref is not None and stillness is not None:
             ok.sort(key=lambda s: abs(s.mean_kg - ref))
+            near = [s for s in ok if abs(s.mean_kg - ref) <= p.swing_unique_rel * ref]
+            if len(near) > 1:
+                by_swing = sorted(near, key=stillness)
+                if stillness(by_swing[0]) * p.swing_ratio <= stillness(by_swing[1]):
+                    return by_swing[0], (
+                        f"of {len(near)} stretches within {p.swing_unique_rel:.0%} of reference "
+                        f"{ref:.0f} kg, the one that swings >= {p.swing_ratio:g} x less than "
+                        "the others (she stands alone there)")
             if len(ok) > 1 and abs(ok[1].mean_kg - ref) <= p.swing_unique_rel * ref:
                 return None, (f"{len(ok)} stretches between swing changes weigh within "
                               f"{p.swing_unique_rel:.0%} of reference {ref:.0f} kg ("

@@ -761,6 +761,20 @@ def test_slow_crowd_alone_stage_is_found_where_the_swing_stops(session, cow_inde
     assert c0.status == "unweighable", c0.reason
 
 
+def test_of_two_stretches_that_weigh_like_her_the_still_one_is_her_alone_stage():
+    # Development session 4071, cow 1 (0.37 m/s, alone 14.9-16.75 s): between swing changes
+    # two stretches weigh within 5 % of her; one is a "1+1" whose straddling legs swing, the
+    # other her "2", where the stillest second swings far less.
+    s, out = _sim_crossings(4071, 4, 7)
+    cow = s.cows[1]
+    (c,) = [c for c in out if c.tag == cow.tag]
+    assert c.status in ("ok", "long") and "swings >=" in c.reason, c.reason
+    a, b = (c.t_start_ns - s.t0_ns) / 1e9, (c.t_end_ns - s.t0_ns) / 1e9
+    tol = 1.0 / s.rate_hz
+    assert any(lo - tol <= a and b <= hi + tol for lo, hi in cow.alone_full_s), (a, b)
+    assert abs(c.samples_kg.mean() - cow.weight_kg) < 0.01 * cow.weight_kg
+
+
 def test_swing_search_parameters_are_checked():
     for bad in (dict(swing_ratio=1.0), dict(swing_ratio=-2.0), dict(swing_floor_rel=-0.1),
                 dict(swing_unique_rel=0.0), dict(swing_unique_rel=1.0),
