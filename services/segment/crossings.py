@@ -82,7 +82,9 @@ like the cow:
   weighs closest to her reference is taken -- only if no other weighs within
   ``swing_unique_rel`` of it (else the one among those whose stillest ``min_alone_s`` swings
   ``swing_ratio`` times less than the others', if one does) and it stays within
-  ``plateau_tol_rel`` of its median throughout.
+  ``plateau_tol_rel`` of its median throughout; in a crowd its middle, not its right end, is
+  kept (a swing change is only located to within its window, and a still stage can follow
+  hers at a slow walk with no change at all).
 
 Everything depends only on sample values, sample timestamps and tag timestamps: the decision
 points (episode edges, section ends, peak-search windows) are functions of the data, and the
@@ -1118,6 +1120,14 @@ class Segmenter:
                                         f"{(chosen.end - chosen.core_end) / self.params.rate_hz:.2f} s "
                                         "before the transient that bounds it (> min_alone_s): "
                                         "a stage no transient marked, not weighed")
+            elif first > chosen.core_start and swing:
+                # a swing change is located to within its window, at either end, and a
+                # still stage can follow hers at a slow walk with no change at all: keep
+                # the middle, the part farthest from both uncertain ends
+                keep = chosen.core_end - first
+                s0 = (chosen.core_start + chosen.core_end - keep) // 2
+                chosen = self._recore(ep, replace(chosen, core_start=s0, core_end=s0 + keep))
+                reason += "; crowded: only the middle min_alone_s-long stretch kept"
             elif first > chosen.core_start:
                 chosen = self._clip_core(ep, chosen, first)
                 reason += "; crowded: only the rightmost min_alone_s-long stretch kept"

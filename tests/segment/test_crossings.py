@@ -740,10 +740,13 @@ def test_expected_read_gap_must_be_positive():
         SegmenterParams(expected_read_gap_rel=0.0)
 
 
-@pytest.mark.parametrize("session, cow_index", [(13040, 3), (2032, 0)])
+@pytest.mark.parametrize("session, cow_index", [(13040, 3), (2032, 0), (15022, 1)])
 def test_slow_crowd_alone_stage_is_found_where_the_swing_stops(session, cow_index):
-    # Development sessions 13040 (cow 3, 0.24 m/s, alone 43.6-46.6 s) and 2032 (cow 0,
-    # 0.30 m/s, alone 9.3-12.0 s): the legs of her and her neighbours step on and off one by
+    # Development sessions 13040 (cow 3, 0.24 m/s, alone 43.6-46.6 s), 2032 (cow 0,
+    # 0.30 m/s, alone 9.3-12.0 s) and 15022 (cow 1, 0.34 m/s, alone 15.0-17.75 s, where a
+    # still stage follows hers and the swing changes only 0.5 s after her "2" ends, so the
+    # middle of the still stretch is kept, not its right end): the legs of her and her
+    # neighbours step on and off one by
     # one, the stages around her "2" weigh like it and neither detector marks its ends, so
     # she was refused (no subsection matched, or one ran from her "2" into the next stage).
     # Her "2" is where the load stops swinging.
