@@ -108,6 +108,7 @@ from services.segment.detector import (
     find_transients,
     mean_shift_curve,
     swing_shift_curve,
+    window_std,
 )
 from services.segment.filters import BlockWindowSum, ZeroFrequencyFilter, window_samples
 
@@ -1311,14 +1312,10 @@ class Segmenter:
         ``inf`` when ``sub`` is shorter or holds a non-finite sample.
         """
         n = self.cost.min_len
-        f = np.array(self._f[sub.start - self._base : sub.end - self._base]) - ep.zero_kg
+        f = np.array(self._f[sub.start - self._base : sub.end - self._base])
         if f.size < n or not np.isfinite(f).all():
             return math.inf
-        f -= f.mean()
-        c1 = np.concatenate(([0.0], np.cumsum(f)))
-        c2 = np.concatenate(([0.0], np.cumsum(f * f)))
-        m = (c1[n:] - c1[:-n]) / n
-        return float(np.sqrt(np.maximum((c2[n:] - c2[:-n]) / n - m * m, 0.0)).min())
+        return float(window_std(f, n).min())
 
     def _flat(self, ep: _Episode, sub: Subsection) -> bool:
         """True if the filtered load on ``sub``'s core never leaves ``plateau_tol_rel`` of its median.

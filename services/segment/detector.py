@@ -288,6 +288,34 @@ def mean_shift_curve(x: np.ndarray, half: int) -> np.ndarray:
     return out
 
 
+def window_std(x: np.ndarray, n: int) -> np.ndarray:
+    """Standard deviation of every ``n``-sample window: ``out[i] = std(x[i:i + n])``.
+
+    Parameters
+    ----------
+    x : numpy.ndarray, shape (m,)
+        Finite signal.
+    n : int
+        Window length, >= 1.
+
+    Returns
+    -------
+    numpy.ndarray, shape (max(m - n + 1, 0),), float64
+        Cumulative sums of the signal less its mean (so a large level does not cost
+        precision); tiny negative variances from rounding are clipped to 0.
+    """
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n!r}")
+    z = np.asarray(x, dtype=np.float64).ravel()
+    if z.size < n:
+        return np.empty(0)
+    z = z - z.mean()
+    c1 = np.concatenate(([0.0], np.cumsum(z)))
+    c2 = np.concatenate(([0.0], np.cumsum(z * z)))
+    m = (c1[n:] - c1[:-n]) / n
+    return np.sqrt(np.maximum((c2[n:] - c2[:-n]) / n - m * m, 0.0))
+
+
 def swing_shift_curve(x: np.ndarray, half: int, floor: float) -> np.ndarray:
     """Two-window change of the load's swing: where a straddling stage meets a standing one.
 
@@ -328,19 +356,12 @@ def swing_shift_curve(x: np.ndarray, half: int, floor: float) -> np.ndarray:
     if v.size < 2 * half:
         return out
     ok = np.isfinite(v)
-    z = np.where(ok, v - (v[ok].mean() if ok.any() else 0.0), 0.0)
-    c1 = np.concatenate(([0.0], np.cumsum(z)))
-    c2 = np.concatenate(([0.0], np.cumsum(z * z)))
+    sd = window_std(np.where(ok, v, 0.0), half)  # sd[i]: x[i:i + half]
     bad = np.concatenate(([0], np.cumsum(~ok)))
     k = np.arange(half, v.size - half + 1)
-
-    def std(i0: np.ndarray, i1: np.ndarray) -> np.ndarray:
-        m = (c1[i1] - c1[i0]) / half
-        return np.sqrt(np.maximum((c2[i1] - c2[i0]) / half - m * m, 0.0))
-
     eps = max(floor, 1e-12)
-    left = np.maximum(std(k - half, k), eps)
-    right = np.maximum(std(k, k + half), eps)
+    left = np.maximum(sd[k - half], eps)
+    right = np.maximum(sd[k], eps)
     nbad = bad[k + half] - bad[k - half]
     out[k] = np.where(nbad == 0, np.abs(np.log(right / left)), np.nan)
     return out

@@ -11,6 +11,7 @@ from services.segment.detector import (
     find_transients,
     mean_shift_curve,
     swing_shift_curve,
+    window_std,
 )
 from services.segment.filters import ZeroFrequencyFilter, window_samples
 
@@ -211,6 +212,16 @@ def test_swing_shift_curve_equals_direct_definition(half):
             assert out[k] == pytest.approx(abs(np.log(right / left)), rel=1e-6, abs=1e-9)
         else:
             assert np.isnan(out[k])
+
+
+def test_window_std_equals_numpy_on_every_window():
+    x = 650.0 + _signal(6, n=300)
+    for n in (1, 2, 37, 300):
+        want = np.array([x[i : i + n].std() for i in range(x.size - n + 1)])
+        np.testing.assert_allclose(window_std(x, n), want, rtol=1e-7, atol=1e-4)  # 0.1 g
+    assert window_std(x, 301).size == 0
+    with pytest.raises(ValueError):
+        window_std(x, 0)
 
 
 def test_swing_shift_curve_marks_where_a_swinging_load_turns_still():
