@@ -51,8 +51,7 @@ like the cow:
   except behind another cow when that load is the only stage between them (her hind pair on,
   the previous cow's hind pair off: "1+1" - "1+2" - "2", §5.2; a change of cow takes two
   pairs off and two on); so do, under one read, two full-weight plateaus with a one-pair
-  stage between them (a lone cow walks "1" - "2" - "1"; so does the leader of a crowd, with
-  no previous cow whose hind pair could make a "1+1" before her);
+  stage between them (a lone cow walks "1" - "2" - "1");
 - no reference weight: a lone pass takes its highest long plateau; a crowded one is not
   weighed ("unweighable", with the reason) rather than guessed;
 - no acceptable subsection: "unweighable", empty samples, the reason names the closest one;
@@ -1466,10 +1465,8 @@ class Segmenter:
                           + ", ".join(f"{s.mean_kg:.0f}" for s in ok)
                           + " kg) separated by two cows on the platform: the section holds two "
                           "cows (missed tag read?); not weighed rather than risk the wrong cow")
-        # in a crowd, "1+1" (the previous cow's hind pair and her front pair) weighs like a
-        # whole cow before her "1" and "2"; a leader has no previous cow on the platform
-        if (not crowded or not follows) and self._two_full_plateaus(
-                mine, ref if ref is not None else max(s.mean_kg for s in ok)):
+        if not crowded and self._two_full_plateaus(mine, ref if ref is not None
+                                                   else max(s.mean_kg for s in ok)):
             return None, ("one tag read but two full-weight plateaus with one pair of legs "
                           "between them: a lone cow has one \"2\" stage, so a second cow "
                           "crossed (missed tag read?); not weighed rather than risk the "

@@ -778,22 +778,6 @@ def test_of_two_stretches_that_weigh_like_her_the_still_one_is_her_alone_stage()
     assert abs(c.samples_kg.mean() - cow.weight_kg) < 0.01 * cow.weight_kg
 
 
-def test_leader_of_a_crowd_with_two_full_plateaus_under_her_read_is_not_given_the_second():
-    # Development session 11081: cow 3 leads an episode (the platform was empty before her)
-    # and stands alone 35.5-38.0 s; cow 4's read is missed, so her section runs on over cow
-    # 4's alone stage (44.3-46.2 s), with a one-pair stage between the two plateaus. Behind
-    # another cow "1+1" - "1" - "2" is one cow; a leader has no previous cow to make "1+1",
-    # so "2" - "1" - "2" is two cows and the rightmost plateau went to the wrong cow.
-    s, out = _sim_crossings(11081, 11, 8)
-    cow, next_cow = s.cows[3], s.cows[4]
-    assert not next_cow.tag_read_times_s and cow.tag_read_times_s  # the situation
-    (c,) = [c for c in out if c.tag == cow.tag]
-    a, b = (c.t_start_ns - s.t0_ns) / 1e9, (c.t_end_ns - s.t0_ns) / 1e9
-    assert not any(lo < b and a < hi for lo, hi in next_cow.alone_full_s), (a, b, c.reason)
-    if c.status != "unweighable":
-        assert any(lo <= a and b <= hi for lo, hi in cow.alone_full_s), (a, b)
-
-
 def test_swing_search_parameters_are_checked():
     for bad in (dict(swing_ratio=1.0), dict(swing_ratio=-2.0), dict(swing_floor_rel=-0.1),
                 dict(swing_unique_rel=0.0), dict(swing_unique_rel=1.0),
