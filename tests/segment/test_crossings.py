@@ -740,6 +740,16 @@ def test_expected_read_gap_must_be_positive():
         SegmenterParams(expected_read_gap_rel=0.0)
 
 
+def _assert_weighed_in_her_alone_stage(s, out, cow, why):
+    """Her one crossing is weighed for the reason ``why``, inside her true alone stage, within 1 %."""
+    (c,) = [c for c in out if c.tag == cow.tag]
+    assert c.status in ("ok", "long") and why in c.reason, c.reason
+    a, b = (c.t_start_ns - s.t0_ns) / 1e9, (c.t_end_ns - s.t0_ns) / 1e9
+    tol = 1.0 / s.rate_hz
+    assert any(lo - tol <= a and b <= hi + tol for lo, hi in cow.alone_full_s), (a, b)
+    assert abs(c.samples_kg.mean() - cow.weight_kg) < 0.01 * cow.weight_kg
+
+
 @pytest.mark.parametrize("session, cow_index", [(13040, 3), (2032, 0), (15022, 1)])
 def test_slow_crowd_alone_stage_is_found_where_the_swing_stops(session, cow_index):
     # Development sessions 13040 (cow 3, 0.24 m/s, alone 43.6-46.6 s), 2032 (cow 0,
@@ -752,12 +762,7 @@ def test_slow_crowd_alone_stage_is_found_where_the_swing_stops(session, cow_inde
     # Her "2" is where the load stops swinging.
     s, out = _sim_crossings(session, session // 1000, (session % 1000) // 10)
     cow = s.cows[cow_index]
-    (c,) = [c for c in out if c.tag == cow.tag]
-    assert c.status in ("ok", "long") and "swing" in c.reason, c.reason
-    a, b = (c.t_start_ns - s.t0_ns) / 1e9, (c.t_end_ns - s.t0_ns) / 1e9
-    tol = 1.0 / s.rate_hz
-    assert any(lo - tol <= a and b <= hi + tol for lo, hi in cow.alone_full_s), (a, b)
-    assert abs(c.samples_kg.mean() - cow.weight_kg) < 0.01 * cow.weight_kg
+    _assert_weighed_in_her_alone_stage(s, out, cow, "swing")
     # without the swing search the same pass is refused (the rule is what weighs her)
     _, off = _sim_crossings(session, session // 1000, (session % 1000) // 10, swing_ratio=0)
     (c0,) = [c for c in off if c.tag == cow.tag]
@@ -769,13 +774,7 @@ def test_of_two_stretches_that_weigh_like_her_the_still_one_is_her_alone_stage()
     # two stretches weigh within 5 % of her; one is a "1+1" whose straddling legs swing, the
     # other her "2", where the stillest second swings far less.
     s, out = _sim_crossings(4071, 4, 7)
-    cow = s.cows[1]
-    (c,) = [c for c in out if c.tag == cow.tag]
-    assert c.status in ("ok", "long") and "swings >=" in c.reason, c.reason
-    a, b = (c.t_start_ns - s.t0_ns) / 1e9, (c.t_end_ns - s.t0_ns) / 1e9
-    tol = 1.0 / s.rate_hz
-    assert any(lo - tol <= a and b <= hi + tol for lo, hi in cow.alone_full_s), (a, b)
-    assert abs(c.samples_kg.mean() - cow.weight_kg) < 0.01 * cow.weight_kg
+    _assert_weighed_in_her_alone_stage(s, out, s.cows[1], "swings >=")
 
 
 def test_swing_search_parameters_are_checked():
