@@ -1069,9 +1069,8 @@ class Segmenter:
             # where a cow whose read was missed may have stood alone before her
             mine = [self._clip_core(ep, sub, read_at + self._guard) for sub in mine]
         crowded = ep.n_reads >= 2
-        stillness = (lambda sub: self._stillest(ep, sub)) if swing else None
         chosen, reason = self._choose(mine, ref, crowded, follows=ep.sec_left == "tag",
-                                      stillness=stillness)
+                                      stillness=self._stillest if swing else None)
         unseen_step_on = crowded and b_cut == b and hind_on is not None
         if chosen is None and unseen_step_on and ref is not None:
             chosen, reason = self._after_hind_on(ep, mine, hind_on, a if read_at is None else read_at,
@@ -1305,7 +1304,7 @@ class Segmenter:
                           "plateau, not weighed")
         return chosen, reason
 
-    def _stillest(self, ep: _Episode, sub: Subsection) -> float:
+    def _stillest(self, sub: Subsection) -> float:
         """Smallest standard deviation of the filtered load over ``min_alone_s`` in ``sub``, kg.
 
         ``inf`` when ``sub`` is shorter or holds a non-finite sample.
@@ -1475,8 +1474,9 @@ class Segmenter:
             ok.sort(key=lambda s: abs(s.mean_kg - ref))
             near = [s for s in ok if abs(s.mean_kg - ref) <= p.swing_unique_rel * ref]
             if len(near) > 1:
-                by_swing = sorted(near, key=stillness)
-                if stillness(by_swing[0]) * p.swing_ratio <= stillness(by_swing[1]):
+                swing = {s.start: stillness(s) for s in near}
+                by_swing = sorted(near, key=lambda s: swing[s.start])
+                if swing[by_swing[0].start] * p.swing_ratio <= swing[by_swing[1].start]:
                     return by_swing[0], (
                         f"of {len(near)} stretches within {p.swing_unique_rel:.0%} of reference "
                         f"{ref:.0f} kg, the one that swings >= {p.swing_ratio:g} x less than "
