@@ -8,7 +8,8 @@ the sample batches and tag reads acquire's publishers keep in their caches
 (:func:`shared.bus.fetch_cached`, 5000 messages per key) and segments them again from the oldest, in
 time order, so the crossing that was open when it died, and those that closed while it was
 down, are found as if it had never stopped. Crossings it had published already come out again;
-estimate recognises them by the stretch their sections cover (``services/estimate/service.py``).
+estimate recognises them by the stretch their sections cover (``services/estimate/service.py``),
+store by their section's end, and records them once.
 The core gives the same crossings for any chunking, and its zero tracker forgets where it
 started once the platform has been empty a few seconds: from the start of the session a
 crossing found again has the same section times; from a cache that starts mid-session its

@@ -83,10 +83,15 @@ class _Header(msgspec.Struct):
 def _identity(topic: str, head: _Header) -> tuple[str, int, int]:
     """What makes a recorded message the same as another: its publisher's sequence number and time,
     and for a weight the crossing it weighs (a restarted estimate weighs a crossing again, with a
-    new sequence number: the same weight).
+    new sequence number: the same weight). A crossing is its section's end on its scale (its
+    ``t_ns``): a restarted segment publishes again, with new sequence numbers, the crossings it
+    segments again from acquire's caches, and sections of one scale follow each other. One found
+    again from a cache that starts mid-session can end a sample off, and is recorded twice.
     """
     if head.crossing_index >= 0 and topic.endswith("/weights"):
         return topic, -1 - head.crossing_index, head.t_ns
+    if topic.endswith("/crossings"):
+        return topic, -1, head.t_ns
     return topic, head.seq, head.t_ns
 
 

@@ -248,6 +248,41 @@ def test_a_weight_published_again_by_a_restarted_estimate_is_recorded_once(tmp_p
     assert len(Database(database).weighings(source="live")) == 3
 
 
+def test_a_crossing_published_again_by_a_restarted_segment_is_recorded_once(tmp_path, hub_endpoint, database):
+    """A restarted segment publishes again what it segments again, under new sequence numbers."""
+    data = tmp_path / "data"
+    t = time.time_ns()
+    crossings_key = KEYS["crossings"].expr(FARM, SCALE)
+
+    def crossing(seq: int, index: int, k: int) -> m.Crossing:
+        on = t + 10 * 10**9 * k  # the k-th crossing of the session
+        return m.Crossing(seq=seq, t_ns=on + 8 * 10**9, scale=SCALE, index=index, tag=f"98200000000000{k}",
+                          tag_source="read", t_on_ns=on, t_off_ns=on + 8 * 10**9, t_start_ns=on + 10**9,
+                          t_end_ns=on + 2 * 10**9, stages=["2"], crowded=False, status="ok", reason="",
+                          rate_hz=100.0, samples_kg=[650.0] * 100)
+
+    # a restart after two crossings, acquire's cache starting after the first: the second comes
+    # again, with the sequence number and index the first had
+    sent = [crossing(0, 0, 0), crossing(1, 1, 1), crossing(0, 0, 1), crossing(1, 1, 2)]
+    with _store_in_thread(hub_endpoint, data, database) as hub:
+        wait_for(lambda: bus.query(hub, KEYS["herd_latest"].expr(FARM), m.HerdLatest, 0.5) is not None,
+              30, "the store")
+        pub = bus.Publisher(hub, crossings_key)
+        for c in sent:
+            pub.put(c)
+        time.sleep(1.0)
+        # a weight after them: once it is in the database, the crossings before it were handled
+        wpub = bus.Publisher(hub, WEIGHTS)
+        wpub.put(m.Weight(seq=0, t_ns=t, scale=SCALE, crossing_index=0, tag="982000000000000",
+                          weight_kg=650.0, uncertainty_kg=1.0, status="ok", method="cycles"))
+        wait_for(lambda: len(Database(database).weighings(source="live")) == 1, 30, "the weighing")
+        time.sleep(1.0)
+        pub.undeclare()
+        wpub.undeclare()
+    recorded = _records(data, crossings_key)
+    assert sorted(c.t_off_ns for c in recorded) == [t + 10 * 10**9 * k + 8 * 10**9 for k in range(3)]
+
+
 def _sim_truth(seed: int, cows: int) -> int:
     """Samples the simulated session has."""
     return sum(len(e.t_ns) for e in sources.simulated(seed, cows, 1, 100.0, 0, 20)
