@@ -63,7 +63,10 @@ like the cow:
   ends at least ``next_read_margin_rel`` of her own step-on-to-read time before the next
   cow's read (the next cow is on well before her ear reaches the antenna), or, when the next
   cow's step-on was not seen, ``unseen_step_on_margin_rel`` of it (1: in a crowd the next
-  cow walks at her pace, so she was on that long before her read); otherwise
+  cow walks at her pace, so she was on that long before her read), and, when another cow
+  shared the platform, it weighs within ``crowd_tol_rel`` of her reference (stages of two
+  cows' legs can match within ``weight_tol_rel``; she changes by a few per cent between
+  milkings, and her lone passes carry a real change into her reference); otherwise
   "unweighable" with the reason;
 - a missed read leaves two cows in one section, and the rightmost stretch that weighs like her
   is then the next cow's: in a crowd the next cow's read comes about one read-to-read gap after
@@ -204,6 +207,10 @@ class SegmenterParams:
         In that search, when a second stretch weighs within this fraction of the reference,
         the one whose stillest ``min_alone_s`` swings ``swing_ratio`` times less than the
         others' is taken, and none if no one does, in (0, 1).
+    crowd_tol_rel : float
+        When another cow shared the platform, the published interval must weigh within this
+        fraction of her reference weight (a tighter bar than ``weight_tol_rel``, which picks
+        the stage), in (0, 1]; 1 = off.
     search : str
         Where the transients are: ``"dft"`` (thesis Fig. 5.4, ``|X(1)|`` of a sliding DFT)
         or ``"meanshift"`` (two-window mean-shift change-point scan); the cost is the same.
@@ -237,6 +244,7 @@ class SegmenterParams:
     swing_ratio: float = 2.5
     swing_floor_rel: float = 0.01
     swing_unique_rel: float = 0.05
+    crowd_tol_rel: float = 0.06
 
     def __post_init__(self) -> None:
         def positive(name: str) -> None:
@@ -298,6 +306,8 @@ class SegmenterParams:
             raise ValueError(f"swing_ratio must be > 1 or 0 (off), got {self.swing_ratio!r}")
         if not 0 < self.swing_unique_rel < 1:
             raise ValueError(f"swing_unique_rel must be in (0, 1), got {self.swing_unique_rel!r}")
+        if not 0 < self.crowd_tol_rel <= 1:
+            raise ValueError(f"crowd_tol_rel must be in (0, 1], got {self.crowd_tol_rel!r}")
         if not 0 <= self.merge_rel < 1:
             raise ValueError(f"merge_rel must be in [0, 1), got {self.merge_rel!r}")
         if 2 * self.edge_guard_s >= self.min_alone_s:
@@ -509,6 +519,11 @@ class _Run:
             else:
                 merged.append(list(d))
         self.done = merged
+
+
+def _two_cows(mine: list[Subsection], level: float | None) -> bool:
+    """More than one cow's weight on the platform at some point of the section."""
+    return level is not None and bool(mine) and max(x.mean_kg for x in mine) > 1.3 * level
 
 
 class Segmenter:
@@ -1134,7 +1149,8 @@ class Segmenter:
         if chosen is not None:
             chosen, reason = self._verify(ep, chosen, a, b, right_kind, ref, reason,
                                           step_on_seen=b_cut != b,
-                                          stood_from=stood_from)
+                                          stood_from=stood_from,
+                                          shared=crowded or _two_cows(mine, ref))
         return chosen, reason, mine, crowded, b_cut, plateau_s, peaks
 
     def _close(self, ep: _Episode, b: int, right_kind: str) -> tuple[Crossing, int]:
@@ -1180,8 +1196,8 @@ class Segmenter:
         level = ref if ref is not None else (chosen.mean_kg if chosen is not None else None)
         if level is None and mine:
             level = max(s.mean_kg for s in mine)
-        if level is not None and mine and max(s.mean_kg for s in mine) > 1.3 * level:
-            crowded = True  # more than one cow's weight on the platform at some point
+        if _two_cows(mine, level):
+            crowded = True
         stages = self._label(mine, level, chosen, crowded)
         t_on = ep.sec_t_ns if ep.sec_left != "empty" else self._time(a)
         t_off = self._time(b) if right_kind != "flush" else self._time(b - 1) + self._period_ns
@@ -1246,7 +1262,8 @@ class Segmenter:
 
     def _verify(self, ep: _Episode, chosen: Subsection, a: int, b: int, right_kind: str,
                 ref: float | None, reason: str, step_on_seen: bool = False,
-                stood_from: int | None = None) -> tuple[Subsection | None, str]:
+                stood_from: int | None = None,
+                shared: bool = False) -> tuple[Subsection | None, str]:
         """Last checks of the interval to be published; ``None`` when it may hold another cow.
 
         Every rule before this one picks a stretch from transients the detector saw; a
@@ -1272,6 +1289,12 @@ class Segmenter:
           than ``long_crossing_s`` on a steady load: core std within ``plateau_tol_rel`` of its
           mean) did not keep the pace: for her the start of her plateau (``stood_from``, before
           a crowd's clip kept only its right end) is judged.
+        - *Her weight, in a crowd.*  When another cow shared the platform (``shared``), the
+          interval must weigh within ``crowd_tol_rel`` of her reference. ``weight_tol_rel``
+          picks the stage that weighs like her, but stages of two cows' legs ("1+1", "1+2")
+          and a stretch reaching into one land within it too; she herself changes by a few
+          per cent between two milkings (rumen, udder), and her lone passes, which need no
+          choice, keep bringing a real change (calving, illness) into her reference.
         """
         p = self.params
         s, e = chosen.core_start, chosen.core_end
@@ -1302,6 +1325,11 @@ class Segmenter:
             return None, (reason + f"; but its halves weigh {h0.mean():.0f} and "
                           f"{h1.mean():.0f} kg (> {p.plateau_split_rel:.0%} apart): not one "
                           "plateau, not weighed")
+        f = f[np.isfinite(f)]
+        if shared and ref is not None and f.size and abs(f.mean() - ref) > p.crowd_tol_rel * ref:
+            return None, (reason + f"; but it weighs {f.mean():.0f} kg, more than "
+                          f"{p.crowd_tol_rel:.0%} from her reference {ref:.0f} kg, with another "
+                          "cow on the platform: not weighed")
         return chosen, reason
 
     def _stillest(self, sub: Subsection) -> float:

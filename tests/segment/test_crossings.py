@@ -433,7 +433,7 @@ def test_whole_cow_cost_rules():
     {"filter_window_s": 0.6}, {"weight_tol_rel": 1.5}, {"section_timeout_s": 4.0},
     {"edge_guard_s": 0.6}, {"rate_hz": 2.0}, {"search": "pelt"},
     {"next_read_margin_rel": 1.5}, {"plateau_split_rel": 0.0}, {"slow_detector_s": 0.2},
-    {"slow_detector_s": -1.0},
+    {"slow_detector_s": -1.0}, {"crowd_tol_rel": 0.0}, {"crowd_tol_rel": 1.5},
 ])
 def test_invalid_params_raise(kw):
     with pytest.raises(ValueError):
@@ -784,3 +784,20 @@ def test_swing_search_parameters_are_checked():
         with pytest.raises(ValueError, match="swing"):
             SegmenterParams(**bad)
     assert SegmenterParams(swing_ratio=0).swing_ratio == 0
+
+
+@pytest.mark.parametrize("session, tag_end", [(11060, "2381"), (14002, "7122"), (14011, "8413"),
+                                              (19050, "5385")])
+def test_a_crowded_stretch_far_from_her_reference_is_not_weighed(session, tag_end):
+    # Development sessions where a crowded cow's published stretch matched her reference
+    # within weight_tol_rel (10 %) and still lay 9-13 % off her weight: a stage of two cows'
+    # legs, or a stretch running into one. Another cow on the platform: within crowd_tol_rel.
+    herd_seed, group = session // 1000, (session % 1000) // 10
+    s, loose = _sim_crossings(session, herd_seed, group, crowd_tol_rel=1.0)
+    (cow,) = [c for c in s.cows if c.tag.endswith(tag_end)]
+    (before,) = [c for c in loose if c.tag == cow.tag]
+    assert before.status != "unweighable" and before.crowded  # the situation
+    assert abs(before.samples_kg.mean() / cow.weight_kg - 1) > 0.09
+    _, out = _sim_crossings(session, herd_seed, group)
+    (c,) = [c for c in out if c.tag == cow.tag]
+    assert c.status == "unweighable" and "from her reference" in c.reason, c.reason
