@@ -40,6 +40,9 @@ read was missed may have stood alone before her.  Additions to the thesis, becau
 cows make gait swings as large as the leg steps and overlap stages ("1+1", "1+2") can weigh
 like the cow:
 
+- a section with the episode's only read takes the first acceptable subsection, not the
+  rightmost: no previous cow's overlap precedes her "2", and a second plateau that weighs
+  like her is a cow that followed her unread;
 - crowded sections keep only the rightmost ``min_alone_s - 2 * edge_guard_s`` of the core,
   and not when that core stops more than ``min_alone_s`` before the transient bounding it
   (what lies between is a stage no transient marked, not a leg-by-leg transition);
@@ -1498,6 +1501,15 @@ class Segmenter:
                           "between them: a lone cow has one \"2\" stage, so a second cow "
                           "crossed (missed tag read?); not weighed rather than risk the "
                           "wrong cow")
+        if not crowded and ref is not None and stillness is None and len(ok) >= 2:
+            # One read and no other cow's read in the episode: there is no previous cow whose
+            # overlap stages precede her "2" (the reason for §5.2's rightmost rule), and no
+            # stretch before her own read is kept. A lone cow has one "2", so a second stretch
+            # that weighs like her but was not merged with the first is an unread cow that
+            # followed her onto the platform: the first is hers.
+            return ok[0], (f"first of {len(ok)} subsection(s) >= {p.min_alone_s} s matching "
+                           f"reference {ref:.0f} kg within {p.weight_tol_rel:.0%}, one tag read: "
+                           "a second one is a cow that followed unread")
         if ref is not None and stillness is not None:
             ok.sort(key=lambda s: abs(s.mean_kg - ref))
             near = [s for s in ok if abs(s.mean_kg - ref) <= p.swing_unique_rel * ref]

@@ -801,3 +801,29 @@ def test_a_crowded_stretch_far_from_her_reference_is_not_weighed(session, tag_en
     _, out = _sim_crossings(session, herd_seed, group)
     (c,) = [c for c in out if c.tag == cow.tag]
     assert c.status == "unweighable" and "from her reference" in c.reason, c.reason
+
+
+
+@pytest.mark.parametrize("session, alt, tag_end", [(25021, False, "3189"), (37052, True, "6678")])
+def test_one_read_and_two_plateaus_that_weigh_like_her_the_second_is_not_hers(session, alt, tag_end):
+    # Development sessions 25021 and 37052 (alt physics): her read is the only one of the
+    # episode, the next cow's was missed, and both cows' plateaus weigh within 10 % of her
+    # reference without being merged. The rightmost, the unread cow's alone stage, was
+    # published as hers (-7.9 %, -7.5 %). The first is hers, with some of the overlap that
+    # follows (-> within 2 %), or, not being one plateau, is not weighed.
+    from services.acquire.simulator import SimParams
+    from services.evaluation import ALT_PHYSICS
+
+    params = SimParams(**ALT_PHYSICS) if alt else None
+    s, out = _sim_crossings(session, session // 1000, (session % 1000) // 10, params=params)
+    (cow,) = [x for x in s.cows if x.tag.endswith(tag_end)]
+    unread = [x for x in s.cows if not x.tag_read_times_s and x.alone_full_s]
+    assert cow.tag_read_times_s and unread  # the situation
+    (c,) = [c for c in out if c.tag == cow.tag]
+    assert not c.crowded
+    if c.status == "unweighable":
+        return
+    a, b = (c.t_start_ns - s.t0_ns) / 1e9, (c.t_end_ns - s.t0_ns) / 1e9
+    assert not any(lo < b and a < hi for x in unread for lo, hi in x.alone_full_s), (a, b)
+    assert abs(c.samples_kg.mean() / cow.weight_kg - 1) < 0.02
+    assert "first of 2" in c.reason
