@@ -213,7 +213,9 @@ class SegmenterParams:
     crowd_tol_rel : float
         When another cow shared the platform, the published interval must weigh within this
         fraction of her reference weight (a tighter bar than ``weight_tol_rel``, which picks
-        the stage), in (0, 1]; 1 = off.
+        the stage), in (0, 1]; 1 = off. The bar must leave room for the reference's own error:
+        with references 4 % off (1 sd; a herd file weighed weeks before) 6 % refused a
+        tenth of the crowded passes, 8 % a twentieth.
     search : str
         Where the transients are: ``"dft"`` (thesis Fig. 5.4, ``|X(1)|`` of a sliding DFT)
         or ``"meanshift"`` (two-window mean-shift change-point scan); the cost is the same.
@@ -247,7 +249,7 @@ class SegmenterParams:
     swing_ratio: float = 2.5
     swing_floor_rel: float = 0.01
     swing_unique_rel: float = 0.05
-    crowd_tol_rel: float = 0.06
+    crowd_tol_rel: float = 0.08
 
     def __post_init__(self) -> None:
         def positive(name: str) -> None:
