@@ -214,8 +214,8 @@ class SegmenterParams:
         When another cow shared the platform, the published interval must weigh within this
         fraction of her reference weight (a tighter bar than ``weight_tol_rel``, which picks
         the stage), in (0, 1]; 1 = off. The bar must leave room for the reference's own error:
-        with references 4 % off (1 sd; a herd file weighed weeks before) 6 % refused a
-        tenth of the crowded passes, 8 % a twentieth.
+        with references 4 % off (1 sd; a herd file weighed weeks before), 6 % cost 6 points
+        of the weighable passes weighed and 8 % cost 2 (development seeds 1-20).
     search : str
         Where the transients are: ``"dft"`` (thesis Fig. 5.4, ``|X(1)|`` of a sliding DFT)
         or ``"meanshift"`` (two-window mean-shift change-point scan); the cost is the same.
