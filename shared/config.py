@@ -156,11 +156,25 @@ class SegmentSettings:
         Beyond this the cow stood still: plain averaging (thesis §7.3: 5 s).
     reference_timeout_s : float
         How long to wait for store's answer to a reference-weight query.
+    weight_tol_rel : float
+        A stretch is her "2" only if it weighs within this fraction of her reference weight.
+    crowd_tol_rel : float
+        With another cow on the platform, the published stretch must weigh within this fraction
+        of her reference. Both assume references within a few per cent (recent weighings, as
+        store gives them); loosen them for an old herd file.
     """
 
     min_alone_s: float = 1.0
     long_crossing_s: float = 5.0
     reference_timeout_s: float = 0.5
+    weight_tol_rel: float = 0.1
+    crowd_tol_rel: float = 0.08
+
+    def __post_init__(self) -> None:
+        for name in ("weight_tol_rel", "crowd_tol_rel"):
+            v = getattr(self, name)
+            if not 0 < v <= 1:
+                raise ValueError(f"segment.{name} must be in (0, 1], not {v}")
 
 
 @dataclass(frozen=True)

@@ -89,8 +89,9 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         health.count("reference_queries")
         return reply.weight_kg if isinstance(reply, m.ReferenceWeight) else None
 
-    stream = SegmentStream(settings.segment.min_alone_s, settings.segment.long_crossing_s,
-                           _ReferenceCache(ask))
+    s = settings.segment
+    stream = SegmentStream(s.min_alone_s, s.long_crossing_s, _ReferenceCache(ask),
+                           weight_tol_rel=s.weight_tol_rel, crowd_tol_rel=s.crowd_tol_rel)
     expected_index: int | None = None
     last_t: int | None = None  # time of the newest sample fed
     tags_fed: set[tuple[int, str]] = set()

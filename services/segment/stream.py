@@ -25,12 +25,17 @@ class SegmentStream:
         ``tag -> kg or None``: the cow's weight known from earlier days.
     trace : bool
         Keep the detector trace (the live service publishes it; ``process`` does not).
+    weight_tol_rel, crowd_tol_rel : float
+        See :class:`SegmenterParams` (``[segment]`` settings).
     """
 
     def __init__(self, min_alone_s: float, long_crossing_s: float,
-                 reference_weight: Callable[[str], float | None], trace: bool = True) -> None:
+                 reference_weight: Callable[[str], float | None], trace: bool = True,
+                 weight_tol_rel: float = SegmenterParams.weight_tol_rel,
+                 crowd_tol_rel: float = SegmenterParams.crowd_tol_rel) -> None:
         self._min_alone_s = min_alone_s
         self._long_crossing_s = long_crossing_s
+        self._tolerances = {"weight_tol_rel": weight_tol_rel, "crowd_tol_rel": crowd_tol_rel}
         self._reference = reference_weight
         self._trace = trace
         self.segmenter: Segmenter | None = None
@@ -41,7 +46,7 @@ class SegmentStream:
         out: list[Crossing] = []
         if self.segmenter is None:
             params = SegmenterParams(rate_hz=rate_hz, min_alone_s=self._min_alone_s,
-                                     long_crossing_s=self._long_crossing_s)
+                                     long_crossing_s=self._long_crossing_s, **self._tolerances)
             self.segmenter = Segmenter(params, self._reference, trace=self._trace)
             for t, tag in self._pending:
                 out += self.segmenter.add_tag(t, tag)

@@ -827,3 +827,19 @@ def test_one_read_and_two_plateaus_that_weigh_like_her_the_second_is_not_hers(se
     assert not any(lo < b and a < hi for x in unread for lo, hi in x.alone_full_s), (a, b)
     assert abs(c.samples_kg.mean() / cow.weight_kg - 1) < 0.02
     assert "first of 2" in c.reason
+
+
+def test_segment_settings_reach_the_segmenter():
+    from services.segment.stream import SegmentStream
+    from shared.config import Settings, load_settings, parse_overrides
+
+    # the defaults of [segment] are the core's
+    seg = Settings().segment
+    assert (seg.weight_tol_rel, seg.crowd_tol_rel) == (SegmenterParams.weight_tol_rel,
+                                                        SegmenterParams.crowd_tol_rel)
+    seg = load_settings(None, {}, parse_overrides(["segment.crowd_tol_rel=1.0",
+                                                   "segment.weight_tol_rel=0.2"])).segment
+    stream = SegmentStream(seg.min_alone_s, seg.long_crossing_s, {}.get,
+                           weight_tol_rel=seg.weight_tol_rel, crowd_tol_rel=seg.crowd_tol_rel)
+    stream.samples(np.array([0, 10_000_000], dtype=np.int64), np.zeros(2), 100.0)
+    assert (stream.segmenter.params.weight_tol_rel, stream.segmenter.params.crowd_tol_rel) == (0.2, 1.0)

@@ -34,6 +34,7 @@ def test_config_file_from_environment(tmp_path):
     ("[acquire]\nspeed = -1\n", "acquire.speed must be > 0"),
     ("[bus]\nmode = 'master'\n", "bus.mode must be peer, client or router"),
     ("[bus\n", "w.toml"),
+    ("[segment]\ncrowd_tol_rel = 0\n", r"segment.crowd_tol_rel must be in \(0, 1\]"),
 ])
 def test_bad_configuration_is_a_clear_error(tmp_path, text, match):
     f = tmp_path / "w.toml"
