@@ -90,6 +90,12 @@ def system(tmp_path, hub_endpoint):
     s.close()
 
 
+def _wait_for_store(hub) -> None:
+    """Until the store answers the herd query (it is up and subscribed)."""
+    wait_for(lambda: bus.query(hub, KEYS["herd_latest"].expr(FARM), m.HerdLatest, 0.5) is not None,
+             30, "the store")
+
+
 def _records(data_dir: Path, topic: str) -> list[m.Message]:
     out = []
     for path in sorted((data_dir / "recordings").glob("*.mcap")):
@@ -198,9 +204,8 @@ def test_queries_history_herd_and_unknown_tag(tmp_path, hub_endpoint, database):
     want = history_message(cow_report(db, ewe), 0)
     db.close()
     with _store_in_thread(hub_endpoint, data, database) as hub:
-        herd_key = KEYS["herd_latest"].expr(FARM)
-        wait_for(lambda: bus.query(hub, herd_key, m.HerdLatest, 0.5) is not None, 30, "the store")
-        herd = bus.query(hub, herd_key, m.HerdLatest, 10.0)
+        _wait_for_store(hub)
+        herd = bus.query(hub, KEYS["herd_latest"].expr(FARM), m.HerdLatest, 10.0)
         assert [c.tag for c in herd.cows] == ["250016286863027", "982000000000002"]
         assert herd.cows[1].latest_kg is None and herd.cows[0].latest_kg == want.latest_kg
         hist = bus.query(hub, KEYS["cow_history"].expr(FARM, tag=ewe), m.CowHistory, 10.0)
@@ -235,8 +240,7 @@ def test_a_weight_published_again_by_a_restarted_estimate_is_recorded_once(tmp_p
                # a restart after two weights, the cache starting at crossing 1: seq starts again
                for seq, index in ((0, 0), (1, 1), (0, 1), (1, 2))]
     with _store_in_thread(hub_endpoint, data, database) as hub:
-        wait_for(lambda: bus.query(hub, KEYS["herd_latest"].expr(FARM), m.HerdLatest, 0.5) is not None,
-              30, "the store")
+        _wait_for_store(hub)
         pub = bus.Publisher(hub, WEIGHTS)
         for w in weights:
             pub.put(w)
@@ -265,8 +269,7 @@ def test_a_crossing_published_again_by_a_restarted_segment_is_recorded_once(tmp_
     # again, with the sequence number and index the first had
     sent = [crossing(0, 0, 0), crossing(1, 1, 1), crossing(0, 0, 1), crossing(1, 1, 2)]
     with _store_in_thread(hub_endpoint, data, database) as hub:
-        wait_for(lambda: bus.query(hub, KEYS["herd_latest"].expr(FARM), m.HerdLatest, 0.5) is not None,
-              30, "the store")
+        _wait_for_store(hub)
         pub = bus.Publisher(hub, crossings_key)
         for c in sent:
             pub.put(c)
