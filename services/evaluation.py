@@ -62,9 +62,7 @@ class _Row:
 
 
 def _segment(sess, refs: Mapping[str, float], settings: Settings) -> list[Crossing]:
-    s = settings.segment
-    stream = SegmentStream(s.min_alone_s, s.long_crossing_s, refs.get,
-                           weight_tol_rel=s.weight_tol_rel, crowd_tol_rel=s.crowd_tol_rel)
+    stream = SegmentStream.from_settings(settings.segment, refs.get)
     out: list[Crossing] = []
     for ev in session_events(sess, 20):
         if isinstance(ev, Samples):

@@ -264,9 +264,7 @@ def process_events(events: Iterable[RawEvent], settings: Settings,
     """
     method = resolve_method(settings.estimate.method)
     use_models(settings.estimate.models_dir)
-    s = settings.segment
-    stream = SegmentStream(s.min_alone_s, s.long_crossing_s, reference_weight, trace=False,
-                           weight_tol_rel=s.weight_tol_rel, crowd_tol_rel=s.crowd_tol_rel)
+    stream = SegmentStream.from_settings(settings.segment, reference_weight, trace=False)
 
     def weighed(found: list[Crossing]) -> Iterator[ProcessedCrossing]:
         for c in found:

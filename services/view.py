@@ -446,8 +446,7 @@ def _derive(path: str | Path, small: FileContents, blocks: _Blocks, settings: Se
     p: ScalePaths | None = None
     method = resolve_method(settings.estimate.method)
     seg = settings.segment
-    stream = SegmentStream(seg.min_alone_s, seg.long_crossing_s, herd.get,
-                           weight_tol_rel=seg.weight_tol_rel, crowd_tol_rel=seg.crowd_tol_rel)
+    stream = SegmentStream.from_settings(seg, herd.get)
     crossings: list[m.Message] = []
     weights: list[m.Message] = []
     traces = 0

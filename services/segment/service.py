@@ -89,9 +89,7 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         health.count("reference_queries")
         return reply.weight_kg if isinstance(reply, m.ReferenceWeight) else None
 
-    s = settings.segment
-    stream = SegmentStream(s.min_alone_s, s.long_crossing_s, _ReferenceCache(ask),
-                           weight_tol_rel=s.weight_tol_rel, crowd_tol_rel=s.crowd_tol_rel)
+    stream = SegmentStream.from_settings(settings.segment, _ReferenceCache(ask))
     expected_index: int | None = None
     last_t: int | None = None  # time of the newest sample fed
     tags_fed: set[tuple[int, str]] = set()

@@ -12,6 +12,7 @@ from collections.abc import Callable
 import numpy as np
 
 from services.segment.crossings import Crossing, Segmenter, SegmenterParams
+from shared.config import SegmentSettings
 
 
 class SegmentStream:
@@ -40,6 +41,13 @@ class SegmentStream:
         self._trace = trace
         self.segmenter: Segmenter | None = None
         self._pending: list[tuple[int, str]] = []
+
+    @classmethod
+    def from_settings(cls, seg: SegmentSettings, reference_weight: Callable[[str], float | None],
+                      trace: bool = True) -> SegmentStream:
+        """The stream the ``[segment]`` settings describe."""
+        return cls(seg.min_alone_s, seg.long_crossing_s, reference_weight, trace,
+                   weight_tol_rel=seg.weight_tol_rel, crowd_tol_rel=seg.crowd_tol_rel)
 
     def samples(self, t_ns: np.ndarray, force_kg: np.ndarray, rate_hz: float) -> list[Crossing]:
         """Add one batch of samples (int64 ns, float64 kg)."""

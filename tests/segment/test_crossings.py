@@ -839,7 +839,6 @@ def test_segment_settings_reach_the_segmenter():
                                                         SegmenterParams.crowd_tol_rel)
     seg = load_settings(None, {}, parse_overrides(["segment.crowd_tol_rel=1.0",
                                                    "segment.weight_tol_rel=0.2"])).segment
-    stream = SegmentStream(seg.min_alone_s, seg.long_crossing_s, {}.get,
-                           weight_tol_rel=seg.weight_tol_rel, crowd_tol_rel=seg.crowd_tol_rel)
+    stream = SegmentStream.from_settings(seg, {}.get)
     stream.samples(np.array([0, 10_000_000], dtype=np.int64), np.zeros(2), 100.0)
     assert (stream.segmenter.params.weight_tol_rel, stream.segmenter.params.crowd_tol_rel) == (0.2, 1.0)
