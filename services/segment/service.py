@@ -27,6 +27,7 @@ import argparse
 import logging
 import queue
 import threading
+import time
 from collections import deque
 from collections.abc import Callable, Mapping
 
@@ -62,17 +63,42 @@ def crossing_message(c: Crossing, scale: str, seq: int) -> m.Crossing:
 TAGS_REMEMBERED = 10_000
 
 
-class _ReferenceCache:
-    """Reference weights asked of store, remembered for the session."""
+#: How long a reference weight asked of store is used before it is asked again, s. Store's answer
+#: follows her weighings (the median of her latest good ones), and a cow without one gets one
+#: from her first lone pass; a segment runs for weeks, so a first answer kept for good would
+#: freeze her reference (or its absence). A cow crosses once a milking: one query a pass.
+REFERENCE_MAX_AGE_S = 300.0
 
-    def __init__(self, ask: Callable[[str], float | None]) -> None:
+
+class ReferenceCache:
+    """Reference weights asked of store, each used for ``max_age_s`` before it is asked again.
+
+    Parameters
+    ----------
+    ask : callable
+        ``tag -> kg or None``: the query to store (None also when it did not answer).
+    max_age_s : float
+        How long an answer, None included, is used, s (> 0).
+    clock : callable
+        Monotonic seconds.
+    """
+
+    def __init__(self, ask: Callable[[str], float | None], max_age_s: float = REFERENCE_MAX_AGE_S,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        if not max_age_s > 0:
+            raise ValueError(f"max_age_s must be > 0, got {max_age_s!r}")
         self._ask = ask
-        self._known: dict[str, float | None] = {}
+        self._max_age_s = max_age_s
+        self._clock = clock
+        self._known: dict[str, tuple[float, float | None]] = {}
 
     def __call__(self, tag: str) -> float | None:
-        if tag not in self._known:
-            self._known[tag] = self._ask(tag)
-        return self._known[tag]
+        """Her reference weight, kg, or None; asked of store when the answer is old or missing."""
+        now = self._clock()
+        hit = self._known.get(tag)
+        if hit is None or now - hit[0] >= self._max_age_s:
+            hit = self._known[tag] = (now, self._ask(tag))
+        return hit[1]
 
 
 def main(session, settings: Settings, stop: threading.Event) -> int:
@@ -89,7 +115,7 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         health.count("reference_queries")
         return reply.weight_kg if isinstance(reply, m.ReferenceWeight) else None
 
-    stream = SegmentStream.from_settings(settings.segment, _ReferenceCache(ask))
+    stream = SegmentStream.from_settings(settings.segment, ReferenceCache(ask))
     expected_index: int | None = None
     last_t: int | None = None  # time of the newest sample fed
     tags_fed: set[tuple[int, str]] = set()
