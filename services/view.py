@@ -445,8 +445,7 @@ def _derive(path: str | Path, small: FileContents, blocks: _Blocks, settings: Se
 
     p: ScalePaths | None = None
     method = resolve_method(settings.estimate.method)
-    seg = settings.segment
-    stream = SegmentStream.from_settings(seg, herd.get)
+    stream = SegmentStream.from_settings(settings.segment, herd.get)
     crossings: list[m.Message] = []
     weights: list[m.Message] = []
     traces = 0
