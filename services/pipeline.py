@@ -1,7 +1,9 @@
 """The offline pipeline: CSV import to MCAP, and ``process`` (segment + estimate, no bus).
 
 ``process`` runs the same cores as the live services, fed in time order: the segment core's
-result depends only on timestamps, so the offline weights equal the live ones.
+result depends only on timestamps, so the offline weights equal the live ones. The references
+follow the store's rule (``ReferenceBook``): her latest good weighings in the recording, else
+the herd file.
 """
 
 from __future__ import annotations
@@ -9,7 +11,8 @@ from __future__ import annotations
 import json
 import logging
 import math
-from collections.abc import Callable, Iterable, Iterator
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,6 +21,7 @@ import numpy as np
 from services.estimate.weigh import resolve_method, use_models, weigh
 from services.segment.crossings import Crossing
 from services.segment.stream import SegmentStream
+from services.store.db import RECENT_WEIGHINGS, reference_of
 from shared import messages as m
 from shared.config import Settings
 from shared.keys import KEYS
@@ -231,6 +235,34 @@ class ProcessedCrossing:
                                uncertainty_kg=self.uncertainty_kg)
 
 
+class ReferenceBook:
+    """Reference weights as the store gives them live, for ``process`` offline.
+
+    A cow's reference is the median of her latest ``RECENT_WEIGHINGS`` weighings with status
+    ``ok`` so far in the recording, else the herd file's (:func:`services.store.db.reference_of`).
+    So a crowded pass of a cow with no herd entry is weighed once she has been weighed alone, as
+    live, and a recording of many milkings gets the references a running store would give.
+
+    Parameters
+    ----------
+    herd : mapping of str to float
+        The herd file's reference weights, kg.
+    """
+
+    def __init__(self, herd: Mapping[str, float]) -> None:
+        self._herd = dict(herd)
+        self._recent: dict[str, deque[float]] = {}
+
+    def __call__(self, tag: str) -> float | None:
+        """Her reference weight, kg, or ``None``."""
+        return reference_of(self._recent.get(tag, ()), self._herd.get(tag))[0]
+
+    def record(self, tag: str | None, weight_kg: float | None, status: str) -> None:
+        """Take a weighing into her history (a tagged weight with status ``ok`` only)."""
+        if tag is not None and weight_kg is not None and status == "ok":
+            self._recent.setdefault(tag, deque(maxlen=RECENT_WEIGHINGS)).append(weight_kg)
+
+
 RawEvent = tuple[str, object]
 
 
@@ -325,7 +357,13 @@ def process_file(path: str | Path, settings: Settings, herd: dict[str, float],
                  out: str | Path | None) -> list[ProcessedCrossing]:
     """``walkweigh process``: weigh every crossing of a recording, write JSON lines."""
     report = ReadReport()
-    results = list(process_events(raw_events(path, report), settings, herd.get))
+    book = ReferenceBook(herd)
+    results = []
+    # process_events hands over each crossing before it reads on: a cow's next pass is judged
+    # with her earlier weighings, as the store gives them live
+    for r in process_events(raw_events(path, report), settings, book):
+        book.record(r.crossing.tag, r.weight_kg, r.status)
+        results.append(r)
     if report.truncated:
         log.warning("%s was truncated (%s): processed what was readable", path, report.error)
     if report.skipped:

@@ -440,12 +440,14 @@ def _derive(path: str | Path, small: FileContents, blocks: _Blocks, settings: Se
     would have published them, are added to ``small``. Returns the number of crossings.
     """
     from services.estimate.weigh import resolve_method, weigh
+    from services.pipeline import ReferenceBook
     from services.segment.service import crossing_message
     from services.segment.stream import SegmentStream
 
     p: ScalePaths | None = None
     method = resolve_method(settings.estimate.method)
-    stream = SegmentStream.from_settings(settings.segment, herd.get)
+    book = ReferenceBook(herd)  # the references of ``walkweigh process``
+    stream = SegmentStream.from_settings(settings.segment, book)
     crossings: list[m.Message] = []
     weights: list[m.Message] = []
     traces = 0
@@ -459,6 +461,7 @@ def _derive(path: str | Path, small: FileContents, blocks: _Blocks, settings: Se
             msg = crossing_message(c, p.scale, len(crossings))
             crossings.append(msg)
             est = weigh(np.asarray(c.samples_kg), c.rate_hz, c.status, method)
+            book.record(msg.tag, est.weight_kg, est.status)
             weights.append(m.Weight(seq=len(weights), t_ns=msg.t_ns, scale=p.scale,
                                     crossing_index=msg.index, tag=msg.tag, weight_kg=est.weight_kg,
                                     uncertainty_kg=est.uncertainty_kg, status=est.status,

@@ -164,3 +164,34 @@ def test_process_command_imports_neither_the_viewer_nor_scipy_signal(tmp_path):
     cp = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert cp.stdout.split("\n")[0] == "0 []", cp.stdout + cp.stderr
     assert (tmp_path / "w.jsonl").read_text()
+
+
+def test_process_without_a_herd_file_weighs_crowded_passes_with_her_earlier_weighings(tmp_path):
+    """As the store live, a cow's reference is her latest good weighings, else the herd file.
+
+    Three milkings of eight cows and no herd file: a crowded pass needs a reference, so before
+    the ``ReferenceBook`` every crowded pass was refused ("no reference weight"); now one in a
+    later milking is weighed once she has been weighed alone.
+    """
+    from services.pipeline import process_file
+    from shared.config import Settings
+
+    out = tmp_path / "sim"
+    assert main(["sim", "--seed", "3", "--cows", "8", "--groups", "3", "--out", str(out)]) == 0
+    rec = tmp_path / "rec.mcap"
+    assert main(["import-csv", "--samples", str(out / "samples.csv"), "--rfid", str(out / "rfid.csv"),
+                 "--out", str(rec)]) == 0
+    truth = {c["tag"]: c["weight_kg"] for c in json.loads((out / "truth.json").read_text())}
+    results = process_file(rec, Settings(), {}, None)
+    weighed_before: set[str] = set()
+    with_reference = 0
+    for r in results:
+        c = r.crossing
+        if c.tag in weighed_before:
+            assert not c.reason.startswith("no reference weight"), c.reason
+        if r.weight_kg is not None and c.tag is not None:
+            assert abs(r.weight_kg / truth[c.tag] - 1) < 0.03, (c.tag, r.weight_kg, truth[c.tag])
+            with_reference += not c.reason.startswith("no reference weight")
+            if r.status == "ok":
+                weighed_before.add(c.tag)
+    assert with_reference >= 3, "no pass was weighed with a reference learned from the recording"

@@ -17,11 +17,41 @@ import math
 import sqlite3
 import statistics
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+#: A cow's reference weight is the median of this many of her latest good weighings.
+RECENT_WEIGHINGS = 5
+
+
+def reference_of(recent_kg: Sequence[float], herd_kg: float | None) -> tuple[float | None, str]:
+    """A cow's reference weight: the median of her latest good weighings, else the herd file's.
+
+    The rule of the store live and of ``walkweigh process`` offline (``ReferenceBook``), so both
+    give the segmenter the same reference after the same weighings.
+
+    Parameters
+    ----------
+    recent_kg : sequence of float
+        Her latest (at most ``RECENT_WEIGHINGS``) weighings with status ``ok``, kg.
+    herd_kg : float or None
+        Her weight in the herd file, kg.
+
+    Returns
+    -------
+    weight_kg : float or None
+    source : str
+        ``"history"``, ``"herd"`` or ``"unknown"``.
+    """
+    if len(recent_kg):
+        return float(statistics.median(recent_kg)), "history"
+    if herd_kg is not None:
+        return herd_kg, "herd"
+    return None, "unknown"
+
 
 MIGRATIONS: tuple[str, ...] = (
     # 1: the first schema.
@@ -305,24 +335,12 @@ class Database:
         row = self._execute("SELECT reference_weight_kg FROM cows WHERE tag = ?", (tag,)).fetchone()
         return float(row[0]) if row and row[0] is not None else None
 
-    def reference_weight(self, tag: str, recent: int = 5) -> tuple[float | None, str]:
-        """A cow's reference weight: the median of her latest good weighings, else the herd file.
-
-        Returns
-        -------
-        weight_kg : float or None
-        source : str
-            ``"history"``, ``"herd"`` or ``"unknown"``.
-        """
+    def reference_weight(self, tag: str, recent: int = RECENT_WEIGHINGS) -> tuple[float | None, str]:
+        """A cow's reference weight (:func:`reference_of`) from her weighings and the herd file."""
         rows = self._execute(
             "SELECT weight_kg FROM weighings WHERE tag = ? AND status = 'ok' AND weight_kg IS NOT NULL"
             " ORDER BY t_ns DESC LIMIT ?", (tag, recent)).fetchall()
-        if rows:
-            return float(statistics.median(r[0] for r in rows)), "history"
-        kg = self.herd_reference(tag)
-        if kg is not None:
-            return kg, "herd"
-        return None, "unknown"
+        return reference_of([r[0] for r in rows], self.herd_reference(tag))
 
     def import_herd(self, path: str | Path) -> tuple[int, list[str]]:
         """Import a herd file (``tag,reference_weight_kg``); return accepted rows and rejections.

@@ -148,3 +148,26 @@ def test_password_is_not_shown(postgres):
     db.close()
     secret = postgres.url.replace("walkweigh@", "walkweigh:hunter2@")
     assert "hunter2" not in Database(secret).describe()
+
+
+def test_the_offline_reference_book_gives_the_stores_reference_after_the_same_weighings(tmp_path):
+    """``process`` (ReferenceBook) and the live store share one rule (``reference_of``)."""
+    from services.pipeline import ReferenceBook
+
+    tag = "982000000000001"
+    db = Database(str(tmp_path / "w.sqlite"))
+    db.set_reference(tag, 640.0)
+    book = ReferenceBook({tag: 640.0})
+    assert book(tag) == db.reference_weight(tag)[0] == 640.0
+    assert book("982000000000002") is None
+    weighings = [(600.0, "ok"), (None, "unweighable"), (1.0, "low_confidence"), (610.0, "ok"),
+                 (900.0, "ok"), (605.0, "ok"), (620.0, "ok"), (615.0, "ok"), (630.0, "ok")]
+    seen = []
+    for i, (kg, status) in enumerate(weighings):
+        w = _w(i, tag=tag, kg=kg, status=status)
+        db.add_weighings([w])
+        book.record(tag, kg, status)
+        seen.append(book(tag))
+        assert book(tag) == db.reference_weight(tag)[0], (i, book(tag), db.reference_weight(tag))
+    # the herd file's, the median of her good weighings, then of her latest five only
+    assert seen[:3] == [600.0, 600.0, 600.0] and seen[4] == 610.0 and seen[-1] == 620.0
