@@ -90,7 +90,11 @@ like the cow:
   ``swing_ratio`` times less than the others', if one does) and it stays within
   ``plateau_tol_rel`` of its median throughout; in a crowd its middle, not its right end, is
   kept (a swing change is only located to within its window, and a still stage can follow
-  hers at a slow walk with no change at all).
+  hers at a slow walk with no change at all);
+- a lone pass none of whose plateaus matches her reference is weighed as with no reference
+  when that plateau weighs more than twice ``weight_tol_rel`` above it and the load shows one cow:
+  a pair of legs never weighs more than the cow, so her reference is too low (a weighing of
+  her front legs, a typing error in the herd file), and her weighings mend it.
 
 Everything depends only on sample values, sample timestamps and tag timestamps: the decision
 points (episode edges, section ends, peak-search windows) are functions of the data, and the
@@ -1158,6 +1162,32 @@ class Segmenter:
                                           shared=crowded or _two_cows(mine, ref))
         return chosen, reason, mine, crowded, b_cut, plateau_s, peaks
 
+    def _above_reference(self, ep: _Episode, b: int, right_kind: str, ref: float,
+                         read_at: int | None, d: tuple) -> tuple:
+        """A lone pass none of whose plateaus matches her reference: is the reference too low?
+
+        A reference can be far below her: a weighing of her front legs alone (a cow that
+        stood on them and backed off, weighed before she had a reference) is then her whole
+        history, and a herd file can hold a typing error. With the 10 % rule she would never
+        be weighed again, and her reference never mended. A pair of legs never
+        weighs more than the cow, so a lone pass whose plateau, judged as with no reference
+        (the highest long plateau, not a pair of legs), weighs more than twice
+        ``weight_tol_rel`` above the reference is published, with the reason, if the load
+        shows no second cow; her weighings then bring the reference back. Just beyond
+        ``weight_tol_rel`` is not enough: with a good reference, a plateau that heavy is more
+        likely a heavier cow that followed her unread (her front legs weigh about 0.55-0.7 of
+        her when she stands on them, so their weighing is 40 % or more below her). A
+        reference too high is left alone: her passes are refused, as one that backs off
+        after standing on her front legs must be.
+        """
+        d2 = self._decide(ep, b, right_kind, None, read_at, merge=True)
+        chosen = d2[0]
+        if (chosen is None or d2[3] or _two_cows(d2[2], chosen.mean_kg)
+                or chosen.mean_kg <= ref * (1 + 2 * self.params.weight_tol_rel)):
+            return d
+        return (chosen, f"{d[1]}; a lone pass {chosen.mean_kg / ref - 1:+.0%} above her reference "
+                f"{ref:.0f} kg (a low reference): {d2[1]}", *d2[2:])
+
     def _close(self, ep: _Episode, b: int, right_kind: str) -> tuple[Crossing, int]:
         a = ep.sec_start
         ref = self.reference_weight(ep.sec_tag) if ep.sec_tag is not None else None
@@ -1193,6 +1223,11 @@ class Segmenter:
                     d3[1] + f"; but its load leaves {self.params.plateau_tol_rel:.0%} of its "
                     "median: not one stage")
                 d = (None, f"{d[1]}; cut where the swing changes too: {why}", *d[2:])
+        if (d[0] is None and ref is not None and not d[3]
+                and d[1].startswith("no subsection")):
+            d4 = self._above_reference(ep, b, right_kind, ref, read_at, d)
+            if d4 is not d:
+                d, ref = d4, None  # her reference is too low: labelled as with none
         chosen, reason, mine, crowded, b_cut, plateau_s, peaks = d
         ep.sec_alone_seen = plateau_s > 0  # chosen before the last checks
         for pk in peaks:

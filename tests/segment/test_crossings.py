@@ -604,14 +604,15 @@ def test_missed_read_of_the_next_cow_does_not_give_her_plateau_to_the_first():
 
 
 
-def _sim_crossings(seed, herd_seed, group, params=None, **segmenter):
+def _sim_crossings(seed, herd_seed, group, params=None, ref_scale=1.0, **segmenter):
     """A seeded simulator session of six cows of a herd (the walkweigh evaluate layout),
-    segmented with the true weights as references (``segmenter``: SegmenterParams fields)."""
+    segmented with the true weights times ``ref_scale`` as references (``segmenter``:
+    SegmenterParams fields)."""
     from services.acquire.simulator import SimParams, make_herd, simulate_session
 
     herd = make_herd(herd_seed, 54)[6 * group : 6 * group + 6]
     s = simulate_session(seed, n_cows=6, params=params or SimParams(), herd=herd)
-    refs = dict(herd)
+    refs = {tag: kg * ref_scale for tag, kg in herd}
     seg = Segmenter(SegmenterParams(rate_hz=s.rate_hz, **segmenter), refs.get)
     out = []
     for t, tag in sorted((s.t0_ns + int(round(x * 1e9)), tag)
@@ -842,3 +843,25 @@ def test_segment_settings_reach_the_segmenter():
     stream = SegmentStream.from_settings(seg, {}.get)
     stream.samples(np.array([0, 10_000_000], dtype=np.int64), np.zeros(2), 100.0)
     assert (stream.segmenter.params.weight_tol_rel, stream.segmenter.params.crowd_tol_rel) == (0.2, 1.0)
+
+
+@pytest.mark.parametrize("session", [3010, 3030])
+def test_a_lone_pass_far_above_a_low_reference_is_weighed_one_far_below_is_not(session):
+    # Development sessions 3010, 3030: four lone cows each. With references 25 % low (her front
+    # legs once weighed as her, a typing error in the herd file) no plateau matches within 10 %,
+    # and each was refused, for good: her reference, the median of her good weighings, could never
+    # mend. A pair of legs never weighs more than the cow, so a plateau far above a reference is
+    # her; far below, it may be her front legs (a cow that backs off): still refused.
+    s, low = _sim_crossings(session, session // 1000, (session % 1000) // 10, ref_scale=0.75)
+    _, high = _sim_crossings(session, session // 1000, (session % 1000) // 10, ref_scale=1.25)
+    lone = [c for c in s.cows if c.kind == "single" and c.tag_read_times_s
+            and any(b - a >= 1.0 for a, b in c.alone_full_s)]
+    assert len(lone) >= 3  # the situation
+    for cow in lone:
+        (c,) = [c for c in low if c.tag == cow.tag]
+        assert c.status != "unweighable", c.reason
+        assert "a low reference" in c.reason and not c.crowded, c.reason
+        assert abs(c.samples_kg.mean() / cow.weight_kg - 1) < 0.01
+        (c,) = [c for c in high if c.tag == cow.tag]
+        assert c.status == "unweighable" and "no subsection" in c.reason, c.reason
+    assert not any("a low reference" in c.reason for c in high)
