@@ -92,9 +92,10 @@ like the cow:
   kept (a swing change is only located to within its window, and a still stage can follow
   hers at a slow walk with no change at all);
 - a lone pass none of whose plateaus matches her reference is weighed as with no reference
-  when that plateau weighs more than twice ``weight_tol_rel`` above it and the load shows one cow:
-  a pair of legs never weighs more than the cow, so her reference is too low (a weighing of
-  her front legs, a typing error in the herd file), and her weighings mend it.
+  when the load shows one cow and that plateau weighs more than twice ``weight_tol_rel`` above
+  it (a pair of legs never weighs more than the cow: the reference is too low), or more than
+  ``weight_tol_rel`` below it on two lone passes in a row that agree (she lost weight, as at
+  calving; once could be her front legs before she backed off); her weighings mend it.
 
 Everything depends only on sample values, sample timestamps and tag timestamps: the decision
 points (episode edges, section ends, peak-search windows) are functions of the data, and the
@@ -608,6 +609,8 @@ class Segmenter:
         self._trace: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._trace_len = 0
         self._transients: list[int] = []
+        # per tag: her last lone pass's plateau far below her reference (see _unmatched_lone)
+        self._lone_below_kg: dict[str, float] = {}
         self.n_nonfinite = 0
         self.n_gaps = 0
         self.n_stray_tags = 0
@@ -1162,31 +1165,45 @@ class Segmenter:
                                           shared=crowded or _two_cows(mine, ref))
         return chosen, reason, mine, crowded, b_cut, plateau_s, peaks
 
-    def _above_reference(self, ep: _Episode, b: int, right_kind: str, ref: float,
-                         read_at: int | None, d: tuple) -> tuple:
-        """A lone pass none of whose plateaus matches her reference: is the reference too low?
+    def _unmatched_lone(self, ep: _Episode, b: int, right_kind: str, ref: float,
+                        read_at: int | None, d: tuple) -> tuple:
+        """A lone pass none of whose plateaus matches her reference: is the reference wrong?
 
-        A reference can be far below her: a weighing of her front legs alone (a cow that
-        stood on them and backed off, weighed before she had a reference) is then her whole
-        history, and a herd file can hold a typing error. With the 10 % rule she would never
-        be weighed again, and her reference never mended. A pair of legs never
-        weighs more than the cow, so a lone pass whose plateau, judged as with no reference
-        (the highest long plateau, not a pair of legs), weighs more than twice
-        ``weight_tol_rel`` above the reference is published, with the reason, if the load
-        shows no second cow; her weighings then bring the reference back. Just beyond
-        ``weight_tol_rel`` is not enough: with a good reference, a plateau that heavy is more
-        likely a heavier cow that followed her unread (her front legs weigh about 0.55-0.7 of
-        her when she stands on them, so their weighing is 40 % or more below her). A
-        reference too high is left alone: her passes are refused, as one that backs off
-        after standing on her front legs must be.
+        Her reference is the median of her latest good weighings. With the 10 % rule, a
+        reference far off would refuse her on every pass, and it could never mend. Her plateau
+        judged as with no reference (the highest long plateau, not a pair of legs) is then
+        published, with the reason, if the load shows no second cow and:
+
+        - it weighs more than twice ``weight_tol_rel`` above the reference: a pair of legs
+          never weighs more than the cow, so the reference is too low (her front legs weighed
+          as her before she had a reference, a typing error in the herd file). Just beyond
+          ``weight_tol_rel`` is not enough: with a good reference, a plateau that heavy is
+          more likely a heavier cow that followed her unread;
+        - it weighs more than ``weight_tol_rel`` below the reference and her last lone pass
+          did too, within ``plateau_split_rel`` of it: she lost weight (calving: 8-12 % in a
+          day). Once is not enough: standing on her front legs before backing off, a cow
+          weighs 0.55-0.8 of herself on them. The first pass so is remembered (in this
+          segmenter: a restart forgets it and only delays her weighing).
         """
+        p = self.params
+        tag = ep.sec_tag
         d2 = self._decide(ep, b, right_kind, None, read_at, merge=True)
         chosen = d2[0]
-        if (chosen is None or d2[3] or _two_cows(d2[2], chosen.mean_kg)
-                or chosen.mean_kg <= ref * (1 + 2 * self.params.weight_tol_rel)):
+        if chosen is None or d2[3] or _two_cows(d2[2], chosen.mean_kg) or tag is None:
             return d
-        return (chosen, f"{d[1]}; a lone pass {chosen.mean_kg / ref - 1:+.0%} above her reference "
-                f"{ref:.0f} kg (a low reference): {d2[1]}", *d2[2:])
+        kg = chosen.mean_kg
+        if kg > ref * (1 + 2 * p.weight_tol_rel):
+            why = "a low reference"
+        elif kg < ref * (1 - p.weight_tol_rel):
+            last = self._lone_below_kg.get(tag)
+            self._lone_below_kg[tag] = kg
+            if last is None or abs(kg - last) > p.plateau_split_rel * last:
+                return d
+            why = f"as on her last lone pass ({last:.0f} kg): she lost weight"
+        else:
+            return d
+        return (chosen, f"{d[1]}; a lone pass {kg / ref - 1:+.0%} from her reference {ref:.0f} kg, "
+                f"{why}: {d2[1]}", *d2[2:])
 
     def _close(self, ep: _Episode, b: int, right_kind: str) -> tuple[Crossing, int]:
         a = ep.sec_start
@@ -1225,9 +1242,11 @@ class Segmenter:
                 d = (None, f"{d[1]}; cut where the swing changes too: {why}", *d[2:])
         if (d[0] is None and ref is not None and not d[3]
                 and d[1].startswith("no subsection")):
-            d4 = self._above_reference(ep, b, right_kind, ref, read_at, d)
+            d4 = self._unmatched_lone(ep, b, right_kind, ref, read_at, d)
             if d4 is not d:
-                d, ref = d4, None  # her reference is too low: labelled as with none
+                d, ref = d4, None  # her reference is off: labelled as with none
+        elif d[0] is not None and ep.sec_tag is not None:
+            self._lone_below_kg.pop(ep.sec_tag, None)  # weighed as she weighs: no loss to confirm
         chosen, reason, mine, crowded, b_cut, plateau_s, peaks = d
         ep.sec_alone_seen = plateau_s > 0  # chosen before the last checks
         for pk in peaks:

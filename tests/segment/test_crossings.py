@@ -865,3 +865,37 @@ def test_a_lone_pass_far_above_a_low_reference_is_weighed_one_far_below_is_not(s
         (c,) = [c for c in high if c.tag == cow.tag]
         assert c.status == "unweighable" and "no subsection" in c.reason, c.reason
     assert not any("a low reference" in c.reason for c in high)
+
+
+def test_two_lone_passes_in_a_row_far_below_her_reference_are_her_loss():
+    # Development seed 4, group 5, three milkings through one segmenter, references 15 % high
+    # (she lost weight, as at calving, and her reference is the median of earlier weighings):
+    # no plateau matches within 10 %. Before, she was refused on every pass, for good. Her first
+    # lone pass so is remembered, not weighed (once could be her front legs before she backed
+    # off); the next lone pass that weighs as it did is published.
+    from services.acquire.simulator import SimParams, make_herd, simulate_session
+
+    herd = make_herd(4, 54)[30:36]
+    refs = {tag: kg * 1.15 for tag, kg in herd}
+    seg = Segmenter(SegmenterParams(rate_hz=100.0), refs.get)
+    t0, milkings = 10**18, []
+    for rep in range(3):
+        s = simulate_session(4050 + rep, n_cows=6, params=SimParams(), herd=herd, t0_ns=t0)
+        out = []
+        for t, tag in sorted((s.t0_ns + int(round(x * 1e9)), tag)
+                             for x, tag in zip(s.tag_t_s, s.tag_ids, strict=True)):
+            out += seg.add_tag(t, tag)
+        out += seg.add_samples(s.t_ns, s.force_kg)
+        milkings.append((s, out + (seg.flush() if rep == 2 else [])))
+        t0 = int(s.t_ns[-1]) + 60 * 10**9
+    true_kg = dict(herd)
+    for tag_end in ("7630", "3657"):
+        (tag,) = [t for t in true_kg if t.endswith(tag_end)]
+        passes = [next(c for c in out if c.tag == tag) for _, out in milkings]
+        first, *later = passes
+        assert first.status == "unweighable" and first.reason.startswith("no subsection"), first.reason
+        for c in later:
+            assert c.status != "unweighable" and "she lost weight" in c.reason, c.reason
+            assert abs(c.samples_kg.mean() / true_kg[tag] - 1) < 0.01
+    # one milking alone never confirms a loss
+    assert not any("she lost weight" in c.reason for c in milkings[0][1])
