@@ -201,7 +201,8 @@ def _add_process(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("process", help="weigh every crossing of a recording, offline")
     add_common_args(p)
     p.add_argument("recording", help="MCAP recording")
-    p.add_argument("--herd", help="HERD.csv: tag,reference_weight_kg")
+    p.add_argument("--herd", help="HERD.csv: tag,reference_weight_kg (a cow's reference until she "
+                   "has good weighings in the recording, as the store gives it live)")
     p.add_argument("--out", help="JSON-lines output (default: standard output)")
     p.add_argument("--method", help="estimator (default: chosen by measurement)")
     p.set_defaults(func=_cmd_process)
