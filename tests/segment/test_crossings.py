@@ -867,27 +867,33 @@ def test_a_lone_pass_far_above_a_low_reference_is_weighed_one_far_below_is_not(s
     assert not any("a low reference" in c.reason for c in high)
 
 
+def _milkings(herd, refs, n, seed0):
+    """``n`` simulated milkings of ``herd`` through one segmenter, a minute apart."""
+    from services.acquire.simulator import SimParams, simulate_session
+
+    seg = Segmenter(SegmenterParams(rate_hz=100.0), lambda tag: refs.get(tag))
+    t0 = 10**18
+    for rep in range(n):
+        s = simulate_session(seed0 + rep, n_cows=6, params=SimParams(), herd=herd, t0_ns=t0)
+        out = []
+        for t, tag in sorted((s.t0_ns + int(round(x * 1e9)), tag)
+                             for x, tag in zip(s.tag_t_s, s.tag_ids, strict=True)):
+            out += seg.add_tag(t, tag)
+        out += seg.add_samples(s.t_ns, s.force_kg)
+        yield s, out + (seg.flush() if rep == n - 1 else [])
+        t0 = int(s.t_ns[-1]) + 60 * 10**9
+
+
 def test_two_lone_passes_in_a_row_far_below_her_reference_are_her_loss():
     # Development seed 4, group 5, three milkings through one segmenter, references 15 % high
     # (she lost weight, as at calving, and her reference is the median of earlier weighings):
     # no plateau matches within 10 %. Before, she was refused on every pass, for good. Her first
     # lone pass so is remembered, not weighed (once could be her front legs before she backed
     # off); the next lone pass that weighs as it did is published.
-    from services.acquire.simulator import SimParams, make_herd, simulate_session
+    from services.acquire.simulator import make_herd
 
     herd = make_herd(4, 54)[30:36]
-    refs = {tag: kg * 1.15 for tag, kg in herd}
-    seg = Segmenter(SegmenterParams(rate_hz=100.0), refs.get)
-    t0, milkings = 10**18, []
-    for rep in range(3):
-        s = simulate_session(4050 + rep, n_cows=6, params=SimParams(), herd=herd, t0_ns=t0)
-        out = []
-        for t, tag in sorted((s.t0_ns + int(round(x * 1e9)), tag)
-                             for x, tag in zip(s.tag_t_s, s.tag_ids, strict=True)):
-            out += seg.add_tag(t, tag)
-        out += seg.add_samples(s.t_ns, s.force_kg)
-        milkings.append((s, out + (seg.flush() if rep == 2 else [])))
-        t0 = int(s.t_ns[-1]) + 60 * 10**9
+    milkings = list(_milkings(herd, {tag: kg * 1.15 for tag, kg in herd}, 3, 4050))
     true_kg = dict(herd)
     for tag_end in ("7630", "3657"):
         (tag,) = [t for t in true_kg if t.endswith(tag_end)]
@@ -899,3 +905,22 @@ def test_two_lone_passes_in_a_row_far_below_her_reference_are_her_loss():
             assert abs(c.samples_kg.mean() / true_kg[tag] - 1) < 0.01
     # one milking alone never confirms a loss
     assert not any("she lost weight" in c.reason for c in milkings[0][1])
+
+
+def test_a_weighing_that_matches_her_reference_forgets_a_lone_pass_far_below_it():
+    # As above, but the second milking's reference is right: she is weighed as usual, so the
+    # first milking's light plateau (it could have been her front legs) confirms nothing, and
+    # the third milking, with the high reference again, is refused once more.
+    from services.acquire.simulator import make_herd
+
+    herd = make_herd(4, 54)[30:36]
+    (tag,) = [t for t, _ in herd if t.endswith("7630")]
+    refs = {t: kg * 1.15 for t, kg in herd}
+    passes = []
+    for k, (_, out) in enumerate(_milkings(herd, refs, 3, 4050)):
+        passes.append(next(c for c in out if c.tag == tag))
+        refs[tag] = dict(herd)[tag] * (1.0 if k == 0 else 1.15)  # the next milking's reference
+    first, right, third = passes
+    assert first.status == "unweighable" and right.status != "unweighable", (first.reason, right.reason)
+    assert "she lost weight" not in right.reason
+    assert third.status == "unweighable" and third.reason.startswith("no subsection"), third.reason
