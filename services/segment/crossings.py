@@ -1166,7 +1166,7 @@ class Segmenter:
         return chosen, reason, mine, crowded, b_cut, plateau_s, peaks
 
     def _unmatched_lone(self, ep: _Episode, b: int, right_kind: str, ref: float,
-                        read_at: int | None, d: tuple) -> tuple:
+                        read_at: int | None, d: tuple) -> tuple | None:
         """A lone pass none of whose plateaus matches her reference: is the reference wrong?
 
         Her reference is the median of her latest good weighings. With the 10 % rule, a
@@ -1184,13 +1184,15 @@ class Segmenter:
           day). Once is not enough: standing on her front legs before backing off, a cow
           weighs 0.55-0.8 of herself on them. The first pass so is remembered (in this
           segmenter: a restart forgets it and only delays her weighing).
+
+        Returns the decision to publish, or ``None`` to keep ``d`` (refused).
         """
         p = self.params
         tag = ep.sec_tag
         d2 = self._decide(ep, b, right_kind, None, read_at, merge=True)
         chosen = d2[0]
         if chosen is None or d2[3] or _two_cows(d2[2], chosen.mean_kg) or tag is None:
-            return d
+            return None
         kg = chosen.mean_kg
         if kg > ref * (1 + 2 * p.weight_tol_rel):
             why = "a low reference"
@@ -1198,10 +1200,10 @@ class Segmenter:
             last = self._lone_below_kg.get(tag)
             self._lone_below_kg[tag] = kg
             if last is None or abs(kg - last) > p.plateau_split_rel * last:
-                return d
+                return None
             why = f"as on her last lone pass ({last:.0f} kg): she lost weight"
         else:
-            return d
+            return None
         return (chosen, f"{d[1]}; a lone pass {kg / ref - 1:+.0%} from her reference {ref:.0f} kg, "
                 f"{why}: {d2[1]}", *d2[2:])
 
@@ -1243,7 +1245,7 @@ class Segmenter:
         if (d[0] is None and ref is not None and not d[3]
                 and d[1].startswith("no subsection")):
             d4 = self._unmatched_lone(ep, b, right_kind, ref, read_at, d)
-            if d4 is not d:
+            if d4 is not None:
                 d, ref = d4, None  # her reference is off: labelled as with none
         elif d[0] is not None and ep.sec_tag is not None:
             self._lone_below_kg.pop(ep.sec_tag, None)  # weighed as she weighs: no loss to confirm

@@ -614,12 +614,16 @@ def _sim_crossings(seed, herd_seed, group, params=None, ref_scale=1.0, **segment
     s = simulate_session(seed, n_cows=6, params=params or SimParams(), herd=herd)
     refs = {tag: kg * ref_scale for tag, kg in herd}
     seg = Segmenter(SegmenterParams(rate_hz=s.rate_hz, **segmenter), refs.get)
+    return s, _feed(seg, s) + seg.flush()
+
+
+def _feed(seg, s):
+    """Crossings of simulated session ``s`` through ``seg``: its tag reads, then its samples."""
     out = []
     for t, tag in sorted((s.t0_ns + int(round(x * 1e9)), tag)
                          for x, tag in zip(s.tag_t_s, s.tag_ids, strict=True)):
         out += seg.add_tag(t, tag)
-    out += seg.add_samples(s.t_ns, s.force_kg)
-    return s, out + seg.flush()
+    return out + seg.add_samples(s.t_ns, s.force_kg)
 
 
 def test_missed_read_of_the_first_cow_does_not_give_her_plateau_to_the_next():
@@ -875,12 +879,7 @@ def _milkings(herd, refs, n, seed0):
     t0 = 10**18
     for rep in range(n):
         s = simulate_session(seed0 + rep, n_cows=6, params=SimParams(), herd=herd, t0_ns=t0)
-        out = []
-        for t, tag in sorted((s.t0_ns + int(round(x * 1e9)), tag)
-                             for x, tag in zip(s.tag_t_s, s.tag_ids, strict=True)):
-            out += seg.add_tag(t, tag)
-        out += seg.add_samples(s.t_ns, s.force_kg)
-        yield s, out + (seg.flush() if rep == n - 1 else [])
+        yield s, _feed(seg, s) + (seg.flush() if rep == n - 1 else [])
         t0 = int(s.t_ns[-1]) + 60 * 10**9
 
 

@@ -169,5 +169,5 @@ def test_the_offline_reference_book_gives_the_stores_reference_after_the_same_we
         book.record(tag, kg, status)
         seen.append(book(tag))
         assert book(tag) == db.reference_weight(tag)[0], (i, book(tag), db.reference_weight(tag))
-    # the herd file's, the median of her good weighings, then of her latest five only
+    # once weighed, the median of her good weighings (not the herd file's), then of her latest five
     assert seen[:3] == [600.0, 600.0, 600.0] and seen[4] == 610.0 and seen[-1] == 620.0
