@@ -291,8 +291,9 @@ def process_events(events: Iterable[RawEvent], settings: Settings,
         ``tag -> kg or None``.
     stats : dict, optional
         Filled, once the stream ends, with the segmenter's counts of rejected input:
-        ``samples_not_finite`` (NaN/inf samples, treated as gaps), ``gaps`` (time steps too
-        long or backwards), ``stray_tags`` and ``late_tags``.
+        ``samples_not_finite`` (NaN/inf samples), ``samples_bridged`` (samples filled in
+        holes up to ``max_bridge_s``), ``gaps`` (longer holes, time steps backwards),
+        ``stray_tags`` and ``late_tags``.
     """
     method = resolve_method(settings.estimate.method)
     use_models(settings.estimate.models_dir)
@@ -348,9 +349,9 @@ def segmenter_counts(stream: SegmentStream) -> dict[str, int]:
     """The segmenter's counts of rejected input (all zero before the first batch)."""
     seg = stream.segmenter
     if seg is None:
-        return {"samples_not_finite": 0, "gaps": 0, "stray_tags": 0, "late_tags": 0}
-    return {"samples_not_finite": seg.n_nonfinite, "gaps": seg.n_gaps,
-            "stray_tags": seg.n_stray_tags, "late_tags": seg.n_late_tags}
+        return dict.fromkeys(("samples_not_finite", "samples_bridged", "gaps", "stray_tags",
+                              "late_tags"), 0)
+    return seg.counts()
 
 
 def process_file(path: str | Path, settings: Settings, herd: dict[str, float],

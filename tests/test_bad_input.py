@@ -366,6 +366,8 @@ def test_nan_and_inf_floods_give_no_weight_from_garbage():
             if r.crossing.tag in true_kg:
                 assert abs(r.weight_kg / true_kg[r.crossing.tag] - 1) < 0.05
     assert stats["samples_not_finite"] >= 900 + 150
+    # the scattered single ones are bridged (max_bridge_s), the floods are not
+    assert 150 <= stats["samples_bridged"] <= 200
 
 
 def test_all_nan_stream_gives_no_weight():

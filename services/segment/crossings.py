@@ -180,6 +180,11 @@ class SegmenterParams:
         this-many seconds of empty platform (of all the empty samples seen, at first), s, > 0.
     max_gap_s : float or None
         A timestamp step longer than this is a gap; ``None`` = 2.5 sample periods.
+    max_bridge_s : float
+        A hole in the samples up to this long (missing samples, NaN samples, or both) between
+        two finite samples is bridged: filled by linear interpolation in time, so a dropped
+        serial frame or a short overload does not end the cow's crossing.  A longer hole is a
+        gap, s, >= 0 (0: never bridge).
     trace_max_s : float
         The trace/transient queues keep at most this much history if nobody drains them, s.
     next_read_margin_rel : float
@@ -244,6 +249,7 @@ class SegmenterParams:
     section_timeout_s: float = 60.0
     zero_tau_s: float = 5.0
     max_gap_s: float | None = None
+    max_bridge_s: float = 0.1
     trace_max_s: float = 600.0
     search: str = "dft"
     next_read_margin_rel: float = 0.5
@@ -271,7 +277,7 @@ class SegmenterParams:
                      "filter_window_s", "long_crossing_s", "zero_tau_s", "trace_max_s",
                      "expected_read_gap_rel"):
             positive(name)
-        for name in ("edge_guard_s", "tag_lateness_s", "tag_early_s"):
+        for name in ("edge_guard_s", "tag_lateness_s", "tag_early_s", "max_bridge_s"):
             non_negative(name)
         if self.search not in ("dft", "meanshift"):
             raise ValueError(f"search must be 'dft' or 'meanshift', got {self.search!r}")
@@ -555,7 +561,8 @@ class Segmenter:
     Memory is bounded: samples before the oldest open section (minus the search pad) are
     dropped, and the trace queues keep at most ``trace_max_s``.  Counters of rejected
     input are public attributes: ``n_nonfinite``, ``n_gaps``, ``n_stray_tags``,
-    ``n_late_tags``.
+    ``n_late_tags``; ``n_bridged`` counts the samples filled in short holes
+    (``max_bridge_s``).
     """
 
     def __init__(
@@ -595,7 +602,13 @@ class Segmenter:
         self._buf_x = np.full((3, 4096), np.nan)  # raw, filtered, detector
         self._view()
         self._last_t: int | None = None
+        self._last_x = math.nan  # last raw value ingested, when finite
         self._run_active = False
+        # non-finite samples after the last finite one, held while they may still be bridged
+        self._held_t = np.zeros(0, np.int64)
+        self._held_x = np.zeros(0)
+        self._bridge_ns = int(round(p.max_bridge_s * 1e9))
+        self._bridge_n = int(round(p.max_bridge_s * p.rate_hz))
         # occupancy state machine over aligned filtered samples
         self._occ_next = 0
         self._state = "unknown"  # "unknown" | "empty" | "occupied"
@@ -612,6 +625,7 @@ class Segmenter:
         # per tag: her last lone pass's plateau far below her reference (see _unmatched_lone)
         self._lone_below_kg: dict[str, float] = {}
         self.n_nonfinite = 0
+        self.n_bridged = 0
         self.n_gaps = 0
         self.n_stray_tags = 0
         self.n_late_tags = 0
@@ -626,7 +640,8 @@ class Segmenter:
         t_ns : numpy.ndarray, shape (n,), int64
             Sample timestamps, ns, increasing (a step > ``max_gap_s`` or backwards is a gap).
         force_kg : numpy.ndarray, shape (n,), float64
-            Force in kg; NaN/inf samples are counted in ``n_nonfinite`` and act as gaps.
+            Force in kg; NaN/inf samples are counted in ``n_nonfinite`` and act as gaps
+            unless bridged (``max_bridge_s``).
 
         Returns
         -------
@@ -645,7 +660,10 @@ class Segmenter:
         if self._flushed:
             raise ValueError("add_samples after flush()")
         if t.size:
-            self._ingest(t, x)
+            self.n_nonfinite += int(t.size - np.count_nonzero(np.isfinite(x)))
+            t, x = self._bridge(t, x)
+            if t.size:
+                self._ingest(t, x)
         return self._advance()
 
     def add_tag(self, t_ns: int, tag: str) -> list[Crossing]:
@@ -672,10 +690,20 @@ class Segmenter:
             The remaining crossings.
         """
         if not self._flushed:
+            if self._held_t.size:  # a hole at the end of input is not bridged
+                held_t, held_x = self._held_t, self._held_x
+                self._held_t, self._held_x = held_t[:0], held_x[:0]
+                self._ingest(held_t, held_x)
             self._end_run()
             self._flushed = True
         out = self._advance()
         return out
+
+    def counts(self) -> dict[str, int]:
+        """Counts of rejected and repaired input, by their health-counter names."""
+        return {"samples_not_finite": self.n_nonfinite, "samples_bridged": self.n_bridged,
+                "gaps": self.n_gaps, "stray_tags": self.n_stray_tags,
+                "late_tags": self.n_late_tags}
 
     def drain_trace(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return (and forget) the detector trace computed since the last call.
@@ -732,6 +760,63 @@ class Segmenter:
         self._n += n
         self._view()
 
+    def _bridge(self, t: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The samples to ingest, with holes up to ``max_bridge_s`` filled.
+
+        A hole is a timestamp step longer than a gap (missing samples: filled with NaN samples
+        at even times) and runs of NaN samples.  A run of NaN samples between two finite
+        samples, with no gap or backward step inside, lasting at most ``max_bridge_s`` (at
+        most that many sample periods) is replaced by the straight line between them.  A run
+        at the end of the batch that may still be bridged is held back until the next batch
+        (or :meth:`flush`), so any chunking gives the same samples.
+        """
+        if self._held_t.size:
+            t, x = np.concatenate((self._held_t, t)), np.concatenate((self._held_x, x))
+            self._held_t, self._held_x = t[:0], x[:0]
+        if not self._bridge_n:
+            return t, x
+        # the last ingested sample leads, as the left end of a hole at the batch start
+        t0 = self._last_t if self._last_t is not None else int(t[0]) - 2 * self._bridge_ns - 1
+        x0 = self._last_x if self._run_active else math.nan
+        tt, xx = np.concatenate(([t0], t)), np.concatenate(([x0], x))
+        step = np.diff(tt)
+        hole = (step > self._gap_ns) & (step <= self._bridge_ns)
+        if hole.any():
+            k = np.where(hole, np.maximum(np.rint(step / self._period_ns).astype(np.int64) - 1,
+                                          1), 0)
+            pos = np.arange(1, tt.size) + np.cumsum(k)  # new positions of samples 1..
+            nt = np.empty(tt.size + int(k.sum()), np.int64)
+            nx = np.full(nt.size, np.nan)
+            nt[0], nx[0] = tt[0], xx[0]
+            nt[pos], nx[pos] = tt[1:], xx[1:]
+            new = np.ones(nt.size, bool)
+            new[0], new[pos] = False, False
+            q = np.flatnonzero(new)
+            i = np.searchsorted(pos, q)  # the sample each inserted one precedes
+            before = np.where(i > 0, pos[np.maximum(i - 1, 0)], 0)
+            frac = (q - before) / (pos[i] - before)
+            nt[q] = nt[before] + np.rint(frac * (nt[pos[i]] - nt[before])).astype(np.int64)
+            tt, xx = nt, nx
+        brk = np.diff(tt)
+        brk = (brk > self._gap_ns) | (brk <= 0)  # brk[j]: between samples j and j + 1
+        fin = np.isfinite(xx)
+        edges = np.flatnonzero(np.diff(np.concatenate(([1], fin.view(np.int8), [1]))))
+        a, b = edges[::2], edges[1::2]  # non-finite runs [a, b)
+        nbrk = np.concatenate(([0], np.cumsum(brk)))  # breaks before sample j
+        # bridged: a finite sample before, at most _bridge_n long, no break from a - 1 to b
+        # (to the batch end for a run that reaches it: held, it may still be bridged)
+        span = ((a > 0) & (b - a <= self._bridge_n)
+                & (nbrk[np.minimum(b, tt.size - 1)] - nbrk[np.maximum(a - 1, 0)] == 0))
+        fill, tail = span & (b < tt.size), span & (b == tt.size)
+        for lo, hi in zip(a[fill].tolist(), b[fill].tolist(), strict=True):
+            xx[lo:hi] = np.interp(tt[lo:hi], (tt[lo - 1], tt[hi]), (xx[lo - 1], xx[hi]))
+            self.n_bridged += hi - lo
+        end = tt.size
+        if tail.any():
+            end = int(a[tail][0])
+            self._held_t, self._held_x = tt[end:].copy(), xx[end:].copy()
+        return tt[1:end], xx[1:end]
+
     def _ingest(self, t: np.ndarray, x: np.ndarray) -> None:
         """Per-sample work of a chunk: gaps, the §5.1 filter, the Fig. 5.4 detector.
 
@@ -751,8 +836,9 @@ class Segmenter:
         active_before[0] = self._run_active
         active_before[1:] = finite[:-1]
         self.n_gaps += int(np.count_nonzero(brk & active_before))
-        self.n_nonfinite += int(n - np.count_nonzero(finite))
         self._last_t = int(t[-1])
+        if finite[-1]:
+            self._last_x = float(x[-1])
         # runs of finite samples; a run starts after a break or after a non-finite sample
         starts = finite & (brk | ~active_before)
         edges = np.flatnonzero(np.diff(np.concatenate(([0], finite.view(np.int8), [0]))))

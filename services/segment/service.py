@@ -155,19 +155,17 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
                 sample_t_ns=[int(x) for x in t], filtered_kg=[float(x) for x in filt],
                 detector=[float(x) for x in det], transients_t_ns=[int(x) for x in tr]))
 
-    reported = {"samples_not_finite": 0, "gaps": 0, "stray_tags": 0, "late_tags": 0}
+    reported: dict[str, int] = {}
 
     def count_rejections() -> None:
-        # The core counts what it rejects (NaN/inf samples, time gaps or steps backwards, tags
-        # with no cow); the health counters carry the increments.
+        # The core counts what it rejects or repairs (NaN/inf samples, bridged holes, time
+        # gaps or steps backwards, tags with no cow); the health counters carry the increments.
         seg = stream.segmenter
         if seg is None:
             return
-        now = {"samples_not_finite": seg.n_nonfinite, "gaps": seg.n_gaps,
-               "stray_tags": seg.n_stray_tags, "late_tags": seg.n_late_tags}
-        for name, n in now.items():
-            if n > reported[name]:
-                health.count(name, n - reported[name])
+        for name, n in seg.counts().items():
+            if n > reported.get(name, 0):
+                health.count(name, n - reported.get(name, 0))
                 reported[name] = n
 
     def feed_batch(msg: m.SampleBatch) -> bool:

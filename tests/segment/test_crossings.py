@@ -269,10 +269,10 @@ def _session(seed):
     return sc
 
 
-def _run_chunked(sc, f, cuts, lags, params=None):
+def _run_chunked(sc, f, cuts, lags, params=None, t=None):
     refs = {c[0]: c[1] for c in sc.cows}
     seg = Segmenter(params or SegmenterParams(rate_hz=sc.rate), refs.get)
-    t = sc.t_ns()
+    t = sc.t_ns() if t is None else t
     pending = sorted(sc.tag_ns())
     out = []
     if not lags:  # every tag before any sample (allowed: tags may come early)
@@ -315,6 +315,77 @@ def test_session_fixture_is_meaningful():
        lags=st.lists(st.floats(-1.5, 1.95), min_size=1, max_size=5))
 def test_chunking_and_tag_arrival_do_not_change_results(cuts, lags):
     assert [_key(c) for c in _run_chunked(_SC, _F, cuts, lags)] == _WHOLE
+
+
+def _holed(sc, f):
+    """``sc``'s samples with holes: missing samples, NaN runs, both, and one 0.3 s gap."""
+    t, f = sc.t_ns(), f.copy()
+    f[[300, 301, 302, 1500, 2700, 2701, 2702, 2703]] = np.nan
+    f[4000:4012] = np.nan  # longer than max_bridge_s: stays a gap
+    keep = np.ones(t.size, bool)
+    keep[[900, 901, 902, 903, 904, 2704, 2705, 3300]] = False  # missing (2704: after NaN)
+    keep[5000:5030] = False  # a 0.3 s hole
+    return t[keep], f[keep]
+
+
+_HT, _HF = _holed(_SC, _F)
+_HOLED = [_key(c) for c in _run_chunked(_SC, _HF, [], [], t=_HT)]
+
+
+@settings(max_examples=15, deadline=None)
+@given(cuts=st.lists(st.integers(0, _HF.size), max_size=40),
+       lags=st.lists(st.floats(-1.5, 1.95), min_size=1, max_size=5))
+def test_bridged_holes_do_not_depend_on_chunking(cuts, lags):
+    assert [_key(c) for c in _run_chunked(_SC, _HF, cuts, lags, t=_HT)] == _HOLED
+
+
+def test_bridged_holes_cut_at_every_edge_give_the_same_crossings():
+    # a cut inside a NaN run or at a missing stretch's edge (batches of one sample there)
+    edges = np.flatnonzero(~np.isfinite(_HF) | (np.diff(_HT, append=_HT[-1] + 10**7) > 2 * 10**7))
+    cuts = sorted({int(k) + d for k in edges for d in (-1, 0, 1, 2) if 0 < k + d < _HF.size})
+    assert [_key(c) for c in _run_chunked(_SC, _HF, cuts, [0.5], t=_HT)] == _HOLED
+    assert sum(k[9] == "ok" for k in _HOLED) >= 3
+
+
+def test_short_holes_are_bridged_so_the_cow_is_still_weighed():
+    """A dropped frame or two, or a short NaN burst, inside a cow's plateau: still weighed."""
+    sc = Scene(40, seed=11)
+    sc.walk("A", 600.0, 3.0, 0.4)
+    sc.walk("B", 650.0, 20.0, 0.4)
+    f, t = sc.force(), sc.t_ns()
+    clean, _ = run(sc, force=f)
+    mid_a = np.flatnonzero(sc.alone(0))[sc.alone(0).sum() // 2]
+    mid_b = np.flatnonzero(sc.alone(1))[sc.alone(1).sum() // 2]
+    holed = f.copy()
+    holed[mid_b : mid_b + 6] = np.nan
+    keep = np.ones(t.size, bool)
+    keep[mid_a : mid_a + 8] = False
+    out, seg = run(sc, force=holed[keep], t_ns=t[keep])
+    assert (seg.n_gaps, seg.n_nonfinite, seg.n_bridged) == (0, 6, 14)
+    assert [(c.tag, c.status) for c in out] == [(c.tag, c.status) for c in clean]
+    for c, c0 in zip(out, clean, strict=True):
+        if c.status == "ok":
+            assert np.isfinite(c.samples_kg).all()
+            assert abs(c.samples_kg.mean() - c0.samples_kg.mean()) < 0.01 * c0.samples_kg.mean()
+    assert {c.tag for c in out if c.status == "ok"} == {"A", "B"}
+    # without bridging each hole ends the section: neither cow is weighed
+    off = SegmenterParams(rate_hz=sc.rate, max_bridge_s=0.0)
+    out0, seg0 = run(sc, force=holed[keep], t_ns=t[keep], params=off)
+    assert seg0.n_bridged == 0 and not [c for c in out0 if c.status == "ok"]
+
+
+def test_a_hole_longer_than_max_bridge_is_a_gap_and_a_trailing_one_is_not_filled():
+    sc = Scene(40, seed=11)
+    sc.walk("A", 600.0, 3.0, 0.4)
+    f, t = sc.force(), sc.t_ns()
+    mid = np.flatnonzero(sc.alone(0))[sc.alone(0).sum() // 2]
+    keep = np.ones(t.size, bool)
+    keep[mid : mid + 11] = False  # 0.12 s > max_bridge_s
+    f[-3:] = np.nan  # the input ends in a hole: nothing after it to bridge to
+    out, seg = run(sc, force=f[keep], t_ns=t[keep])
+    assert (seg.n_gaps, seg.n_bridged, seg.n_nonfinite) == (1, 0, 3)
+    t_hole = t[mid]
+    assert all(not (c.t_start_ns < t_hole < c.t_end_ns) for c in out)
 
 
 def test_simulator_session_chunk_invariance_and_quality():
