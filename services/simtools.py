@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from services.acquire.simulator import SimParams
 from services.acquire.sources import sim_herd, sim_sessions
 
 #: Reference weights of the simulated herd differ from the true weights by this relative
@@ -47,7 +48,14 @@ def add_sim_args(p: argparse.ArgumentParser) -> None:
 
 
 def write_sim(args: argparse.Namespace) -> Path:
-    """Write a simulated session's samples, tag reads, herd and truth to a folder."""
+    """Write a simulated session's samples, tag reads, herd and truth to a folder.
+
+    Raises
+    ------
+    ValueError
+        The simulator cannot run at ``args.rate`` (checked before any file is written).
+    """
+    SimParams(rate_hz=args.rate)  # its checks, before a half-written folder
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     truth = []

@@ -45,6 +45,13 @@ def test_evaluate_rejects_unknown_methods(capsys):
     assert "unknown method(s) bogus" in capsys.readouterr().err
 
 
+def test_sim_at_a_rate_the_simulator_cannot_run_writes_nothing(tmp_path, capsys):
+    # 25 Hz: the platform's 15 Hz ringing is above the Nyquist frequency
+    assert main(["sim", "--rate", "25", "--out", str(tmp_path / "sim")]) != 0
+    assert "Nyquist" in capsys.readouterr().err
+    assert not (tmp_path / "sim").exists()
+
+
 def test_train_from_recordings_and_static_weights_then_weigh_with_the_models(tmp_path, capsys):
     sim = tmp_path / "sim"
     assert main(["sim", "--seed", "31", "--cows", "12", "--groups", "2", "--out", str(sim)]) == 0
