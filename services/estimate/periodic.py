@@ -17,7 +17,16 @@ of the piecewise-constant samples.
 
 When the interval is too short to hold a period plus some overlap, or the signal is not periodic
 enough (``d`` at the best lag is not clearly below its average, e.g. a standing cow whose force is
-flat, or pure noise), the estimate falls back to the gait-harmonic estimator.
+flat, or pure noise), the estimate is the gait-harmonic fit when that fit is confident (status
+``ok``: small residual and uncertainty), else the plain mean of the interval; its uncertainty is
+at least the distance between the two. Short of a whole period, the harmonic fit's constant term
+rests on the waveform it assumes (a sinusoid at the fitted frequency); where the force does not
+follow it, as on most stretches a crowd leaves (0.8 s), that cost more than the part of a cycle the
+mean is biased by. Through the whole pipeline on development seeds 1-40, with three gait
+waveforms (default, alt, no heel strike and a cosine-shaped stance), the passes weighed more than
+1 % off went from 91 to 68, 46 to 45 and 79 to 53, those more than 2 % off from 21 to 20, 27 to 25
+and 34 to 25 (the plain mean alone: the same within one pass). On whole true alone intervals the
+plain mean alone was worse (APE 0.035 -> 0.046 %); with the confident harmonic fit kept, 0.038 %.
 """
 
 from __future__ import annotations
@@ -227,6 +236,9 @@ def estimate_cycles(
         whole-cycle mean. Falls back to the gait-harmonic estimate (same method name, reason
         saying so) when no period can be established; that is ``"low_confidence"`` when the force
         oscillates by more than 1 % of the weight (a gait without a whole period in the interval).
+        Without a whole period the weight is the harmonic fit if it is confident, else the plain
+        mean of the interval (see the module notes); the uncertainty is at least the distance
+        between the two.
 
     """
     p = prepare(samples_kg, rate_hz, "cycles")
@@ -246,16 +258,27 @@ def estimate_cycles(
                                   "cycles", f"single gait period {fit.weight_kg:.1f} kg disagrees with "
                                   "the harmonic fit")
     if fit is None:
+        # No whole period to average over: the harmonic fit if it is confident, else the plain
+        # mean; the other one bounds the uncertainty (see the module notes).
         h = estimate_harmonic(samples_kg, rate_hz)
-        reason = "no clear gait period; harmonic fit" + (f" ({h.reason})" if h.reason else "")
+        if h.weight_kg is None:
+            return WeightEstimate(None, None, h.status, "cycles", h.reason)
+        mean_kg = float(np.mean(p.force_kg))  # as the "mean" method
+        sigma = max(h.uncertainty_kg or 0.0, abs(mean_kg - h.weight_kg))
         status = h.status
+        if status == STATUS_OK:
+            weight_kg, reason = h.weight_kg, "no clear gait period; harmonic fit"
+        else:
+            weight_kg = mean_kg
+            reason = (f"no clear gait period; plain mean (harmonic fit {h.weight_kg:.1f} kg"
+                      + (f", {h.reason}" if h.reason else "") + ")")
         # A force that swings by more than 1 % of the weight (gait oscillations are 2-10 %, a
         # standing cow's sway well under 1 %) without a whole period in the interval: the
         # interval is shorter than a step and no estimator can average the gait out.
-        if status == STATUS_OK and np.std(p.force_kg) > 0.01 * abs(h.weight_kg):
+        if status == STATUS_OK and np.std(p.force_kg) > 0.01 * abs(weight_kg):
             status = STATUS_LOW_CONFIDENCE
             reason += "; oscillating force without a whole gait period"
-        return WeightEstimate(h.weight_kg, h.uncertainty_kg, status, "cycles", reason)
+        return WeightEstimate(weight_kg, sigma, status, "cycles", reason)
     # What does not repeat with the period is left in the whole-cycle mean; d(P) = 2 var of it
     # (for white noise), so its standard error over the window is sqrt(d(P) / 2 / window).
     # First differences would not do: at 50 Hz they are dominated by the gait itself.

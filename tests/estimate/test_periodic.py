@@ -51,13 +51,46 @@ def test_recovers_fractional_period():
     assert fit.n_periods == 2
 
 
-def test_flat_or_aperiodic_signal_falls_back_to_harmonic_fit():
+def test_flat_or_aperiodic_signal_falls_back_to_the_confident_harmonic_fit():
     rng = np.random.default_rng(2)
     x = 700.0 + rng.normal(0, 2.0, 300)
-    est = estimate(x, 100.0, "cycles")
+    est, harm = estimate(x, 100.0, "cycles"), estimate(x, 100.0, "harmonic")
     assert est.method == "cycles"
-    assert "no clear gait period" in est.reason
-    assert est.weight_kg == pytest.approx(700.0, abs=0.5)
+    assert harm.status == "ok" and "no clear gait period; harmonic fit" in est.reason
+    assert est.weight_kg == harm.weight_kg == pytest.approx(700.0, abs=0.5)
+
+
+def test_without_a_whole_period_nor_a_confident_fit_the_weight_is_the_mean():
+    x = _pulses(100.0, 0.5, period=0.9, noise=0.5, seed=4)  # half a step
+    est, mean, harm = (estimate(x, 100.0, m) for m in ("cycles", "mean", "harmonic"))
+    assert harm.status != "ok" and "plain mean" in est.reason
+    assert est.weight_kg == mean.weight_kg
+    assert est.uncertainty_kg >= abs(mean.weight_kg - harm.weight_kg) > 0
+    assert est.status == "low_confidence"
+
+
+@pytest.mark.parametrize("physics", [{}, dict(heel_strike_frac=0.0, shape_q_at_rest=0.0,
+                                              shape_q_per_m_s=0.0)])
+def test_on_short_simulated_stretches_cycles_beats_the_harmonic_fit(physics):
+    # 0.8 s inside simulated alone stages (what a crowd leaves to weigh), two gait waveforms:
+    # with the harmonic fit as its only fallback, cycles was worse than the fit itself (RMS
+    # 0.43 % against 0.40 %, default waveform); with the plain mean when the fit is not
+    # confident, better (0.38 %)
+    from services.acquire.simulator import SimParams, simulate_session
+
+    rng = np.random.default_rng(1)
+    err = {"cycles": [], "harmonic": []}
+    for seed in range(1, 9):
+        s = simulate_session(seed, n_cows=12, params=SimParams(**physics))
+        for c in s.cows:
+            for lo, hi in c.alone_full_s:
+                for a in rng.uniform(lo, hi - 0.8, 3) if hi - lo >= 1.0 else ():
+                    x = np.asarray(s.force_kg[int(a * s.rate_hz):][:80], dtype=float)
+                    for m in err:
+                        err[m].append(estimate(x, s.rate_hz, m).weight_kg / c.weight_kg - 1)
+    rms = {m: float(np.sqrt(np.mean(np.square(v)))) for m, v in err.items()}
+    assert len(err["cycles"]) > 150
+    assert rms["cycles"] < rms["harmonic"], rms
 
 
 def test_few_nans_are_interpolated():
