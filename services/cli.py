@@ -87,6 +87,9 @@ def _cmd_import_csv(args: argparse.Namespace, env) -> int:
     print(f"{args.out}: {rep.samples} samples, {rep.tags} tag reads", file=sys.stderr)
     for reason, n in sorted(rep.rejected.items()):
         print(f"  rejected {n} row(s): {reason}", file=sys.stderr)
+    if rep.times_spread:
+        print(f"  {rep.times_spread} sample time(s) repeated the one before (times coarser than "
+              "the sample rate): spread evenly up to the next time", file=sys.stderr)
     for ex in rep.examples:
         print(f"    e.g. {ex}", file=sys.stderr)
     return 0

@@ -45,6 +45,8 @@ class ImportReport:
     samples: int = 0
     tags: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
+    #: samples whose time equalled the one before and was spread (see ``spread_repeated_times``)
+    times_spread: int = 0
     examples: list[str] = field(default_factory=list)
 
     def reject(self, reason: str, where: str) -> None:
@@ -130,7 +132,33 @@ def read_samples_csv(path: str | Path, report: ImportReport) -> tuple[np.ndarray
         kg.append(x)
     t_arr = np.asarray(t_s, dtype=np.float64)
     t_ns = (np.floor(t_arr) * 1e9).astype(np.int64) + np.round((t_arr % 1.0) * 1e9).astype(np.int64)
+    t_ns, report.times_spread = spread_repeated_times(t_ns)
     return t_ns, np.asarray(kg, dtype=np.float64)
+
+
+def spread_repeated_times(t_ns: np.ndarray) -> tuple[np.ndarray, int]:
+    """Non-decreasing times with every run of equal ones spread evenly; and how many moved.
+
+    A file whose times are printed coarser than its sample period (0.01 s at 200 Hz) repeats
+    times. To the segmenter a step that is not forward is a gap, so each repeat would end the
+    crossing. A run of ``k`` equal times is spread evenly over the step to the next time; over
+    the median step of the runs instead when that is more than twice as long (a gap follows, which
+    stays one), and for the last run.
+    """
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    if t_ns.size < 2:
+        return t_ns, 0
+    new_run = np.concatenate(([True], np.diff(t_ns) > 0))
+    if new_run.all():
+        return t_ns, 0
+    starts = np.flatnonzero(new_run)
+    lengths = np.diff(np.append(starts, t_ns.size))
+    steps = np.diff(t_ns[starts]) / lengths[:-1]  # per-sample step of each run but the last
+    typical = float(np.median(steps)) if steps.size else 0.0
+    run_step = np.append(np.where(steps > 2 * typical, typical, steps), typical)
+    offset = np.arange(t_ns.size) - np.repeat(starts, lengths)  # position within its run
+    out = t_ns + np.rint(offset * np.repeat(run_step, lengths)).astype(np.int64)
+    return out, int(np.count_nonzero(out != t_ns))
 
 
 def read_rfid_csv(path: str | Path, report: ImportReport) -> list[tuple[int, str]]:

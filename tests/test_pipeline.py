@@ -39,6 +39,44 @@ def test_import_then_process_weighs_the_herd(tmp_path):
             assert abs(r["weight_kg"] / truth[r["tag"]]["weight_kg"] - 1) < 0.05
 
 
+def test_times_coarser_than_the_sample_rate_are_spread_and_weigh_as_the_exact_ones(tmp_path, capsys):
+    # a 200 Hz session whose times are printed to 0.01 s: every other time repeats. Each repeat
+    # was a gap to the segmenter, and not one crossing was found.
+    sim = tmp_path / "sim"
+    assert main(["sim", "--seed", "3", "--cows", "5", "--rate", "200", "--out", str(sim)]) == 0
+    lines = (sim / "samples.csv").read_text().splitlines()
+    coarse = tmp_path / "coarse.csv"
+    coarse.write_text("t,force_kg\n" + "".join(
+        f"{float(t):.2f},{x}\n" for t, x in (line.split(",") for line in lines[1:])))
+    got = {}
+    for name, samples in (("exact", sim / "samples.csv"), ("coarse", coarse)):
+        rec, out = tmp_path / f"{name}.mcap", tmp_path / f"{name}.jsonl"
+        assert main(["import-csv", "--samples", str(samples), "--rfid", str(sim / "rfid.csv"),
+                     "--out", str(rec)]) == 0
+        assert main(["process", str(rec), "--herd", str(sim / "herd.csv"), "--out", str(out)]) == 0
+        got[name] = [json.loads(line) for line in out.read_text().splitlines()]
+    assert "sample time(s) repeated the one before" in capsys.readouterr().err
+    assert [r["tag"] for r in got["coarse"]] == [r["tag"] for r in got["exact"]]
+    weighed = [(a, b) for a, b in zip(got["exact"], got["coarse"], strict=True) if a["weight_kg"]]
+    assert len(weighed) >= 3
+    for a, b in weighed:
+        assert b["weight_kg"] == pytest.approx(a["weight_kg"], abs=1.0)
+
+
+def test_repeated_times_are_spread_to_the_next_time_and_a_gap_stays_a_gap():
+    import numpy as np
+
+    from services.pipeline import spread_repeated_times
+
+    t = np.array([0, 10, 10, 20, 20, 30, 5000, 5000, 5010])
+    out, moved = spread_repeated_times(t)
+    assert moved == 3 and np.all(np.diff(out) > 0)
+    assert out.tolist()[:6] == [0, 10, 15, 20, 25, 30]
+    assert out[6] == 5000 and out[7] - out[6] < 20  # spread by a sample period, not into the gap
+    same, moved = spread_repeated_times(np.arange(0, 50, 10))
+    assert moved == 0 and same.tolist() == list(range(0, 50, 10))
+
+
 def test_process_gives_the_same_weights_twice_and_on_stdout(tmp_path):
     sim = _sim(tmp_path, seed=8, cows=4)
     rec = tmp_path / "rec.mcap"
