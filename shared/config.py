@@ -162,6 +162,9 @@ class SegmentSettings:
         With another cow on the platform, the published stretch must weigh within this fraction
         of her reference. Both assume references within a few per cent (recent weighings, as
         store gives them); loosen them for an old herd file.
+    max_bridge_s : float
+        A hole in the samples (lost frames, NaN) up to this long is filled by a straight line
+        instead of ending the crossing, s, >= 0 (0: never).
     """
 
     min_alone_s: float = 1.0
@@ -169,12 +172,15 @@ class SegmentSettings:
     reference_timeout_s: float = 0.5
     weight_tol_rel: float = 0.1
     crowd_tol_rel: float = 0.08
+    max_bridge_s: float = 0.1
 
     def __post_init__(self) -> None:
         for name in ("weight_tol_rel", "crowd_tol_rel"):
             v = getattr(self, name)
             if not 0 < v <= 1:
                 raise ValueError(f"segment.{name} must be in (0, 1], not {v}")
+        if not 0 <= self.max_bridge_s <= 1:
+            raise ValueError(f"segment.max_bridge_s must be in [0, 1] s, not {self.max_bridge_s}")
 
 
 @dataclass(frozen=True)

@@ -26,17 +26,19 @@ class SegmentStream:
         ``tag -> kg or None``: the cow's weight known from earlier days.
     trace : bool
         Keep the detector trace (the live service publishes it; ``process`` does not).
-    weight_tol_rel, crowd_tol_rel : float
+    weight_tol_rel, crowd_tol_rel, max_bridge_s : float
         See :class:`SegmenterParams` (``[segment]`` settings).
     """
 
     def __init__(self, min_alone_s: float, long_crossing_s: float,
                  reference_weight: Callable[[str], float | None], trace: bool = True,
                  weight_tol_rel: float = SegmenterParams.weight_tol_rel,
-                 crowd_tol_rel: float = SegmenterParams.crowd_tol_rel) -> None:
+                 crowd_tol_rel: float = SegmenterParams.crowd_tol_rel,
+                 max_bridge_s: float = SegmenterParams.max_bridge_s) -> None:
         self._min_alone_s = min_alone_s
         self._long_crossing_s = long_crossing_s
-        self._tolerances = {"weight_tol_rel": weight_tol_rel, "crowd_tol_rel": crowd_tol_rel}
+        self._core_settings = {"weight_tol_rel": weight_tol_rel, "crowd_tol_rel": crowd_tol_rel,
+                            "max_bridge_s": max_bridge_s}
         self._reference = reference_weight
         self._trace = trace
         self.segmenter: Segmenter | None = None
@@ -47,14 +49,15 @@ class SegmentStream:
                       trace: bool = True) -> SegmentStream:
         """The stream the ``[segment]`` settings describe."""
         return cls(seg.min_alone_s, seg.long_crossing_s, reference_weight, trace,
-                   weight_tol_rel=seg.weight_tol_rel, crowd_tol_rel=seg.crowd_tol_rel)
+                   weight_tol_rel=seg.weight_tol_rel, crowd_tol_rel=seg.crowd_tol_rel,
+                   max_bridge_s=seg.max_bridge_s)
 
     def samples(self, t_ns: np.ndarray, force_kg: np.ndarray, rate_hz: float) -> list[Crossing]:
         """Add one batch of samples (int64 ns, float64 kg)."""
         out: list[Crossing] = []
         if self.segmenter is None:
             params = SegmenterParams(rate_hz=rate_hz, min_alone_s=self._min_alone_s,
-                                     long_crossing_s=self._long_crossing_s, **self._tolerances)
+                                     long_crossing_s=self._long_crossing_s, **self._core_settings)
             self.segmenter = Segmenter(params, self._reference, trace=self._trace)
             for t, tag in self._pending:
                 out += self.segmenter.add_tag(t, tag)

@@ -911,13 +911,17 @@ def test_segment_settings_reach_the_segmenter():
 
     # the defaults of [segment] are the core's
     seg = Settings().segment
-    assert (seg.weight_tol_rel, seg.crowd_tol_rel) == (SegmenterParams.weight_tol_rel,
-                                                        SegmenterParams.crowd_tol_rel)
+    assert (seg.weight_tol_rel, seg.crowd_tol_rel, seg.max_bridge_s) == (
+        SegmenterParams.weight_tol_rel, SegmenterParams.crowd_tol_rel, SegmenterParams.max_bridge_s)
     seg = load_settings(None, {}, parse_overrides(["segment.crowd_tol_rel=1.0",
-                                                   "segment.weight_tol_rel=0.2"])).segment
+                                                   "segment.weight_tol_rel=0.2",
+                                                   "segment.max_bridge_s=0.25"])).segment
     stream = SegmentStream.from_settings(seg, {}.get)
     stream.samples(np.array([0, 10_000_000], dtype=np.int64), np.zeros(2), 100.0)
-    assert (stream.segmenter.params.weight_tol_rel, stream.segmenter.params.crowd_tol_rel) == (0.2, 1.0)
+    p = stream.segmenter.params
+    assert (p.weight_tol_rel, p.crowd_tol_rel, p.max_bridge_s) == (0.2, 1.0, 0.25)
+    with pytest.raises(ValueError, match="max_bridge_s"):
+        load_settings(None, {}, parse_overrides(["segment.max_bridge_s=-1"]))
 
 
 @pytest.mark.parametrize("session", [3010, 3030])
