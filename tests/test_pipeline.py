@@ -63,6 +63,28 @@ def test_times_coarser_than_the_sample_rate_are_spread_and_weigh_as_the_exact_on
         assert b["weight_kg"] == pytest.approx(a["weight_kg"], abs=1.0)
 
 
+@pytest.mark.parametrize("offset_kg", [-60.0, 40.0])
+def test_a_zero_offset_from_the_start_weighs_as_without(tmp_path, offset_kg):
+    # an indicator not zeroed (dirt on the platform, a tare off): the segmenter's zero tracking
+    # learns the empty platform's level, so the weights are those of the zeroed signal
+    sim = _sim(tmp_path, seed=5, cows=8)
+    lines = (sim / "samples.csv").read_text().splitlines()
+    shifted = tmp_path / "shifted.csv"
+    shifted.write_text("t,force_kg\n" + "".join(
+        f"{t},{float(x) + offset_kg:.3f}\n" for t, x in (line.split(",") for line in lines[1:])))
+    got = {}
+    for name, samples in (("zeroed", sim / "samples.csv"), ("shifted", shifted)):
+        rec, out = tmp_path / f"{name}.mcap", tmp_path / f"{name}.jsonl"
+        assert main(["import-csv", "--samples", str(samples), "--rfid", str(sim / "rfid.csv"),
+                     "--out", str(rec)]) == 0
+        assert main(["process", str(rec), "--herd", str(sim / "herd.csv"), "--out", str(out)]) == 0
+        got[name] = [json.loads(line) for line in out.read_text().splitlines()]
+    weighed = [(a, b) for a, b in zip(got["zeroed"], got["shifted"], strict=True) if a["weight_kg"]]
+    assert len(weighed) >= 3 and len(got["zeroed"]) == len(got["shifted"])
+    for a, b in weighed:
+        assert a["tag"] == b["tag"] and b["weight_kg"] == pytest.approx(a["weight_kg"], abs=1.0)
+
+
 def test_repeated_times_are_spread_to_the_next_time_and_a_gap_stays_a_gap():
     import numpy as np
 
