@@ -233,12 +233,11 @@ def estimate_cycles(
     WeightEstimate
         Method ``"cycles"``. The uncertainty combines the spread of the sliding whole-cycle means
         (non-periodic residue such as sway or a changing pace) and the noise left in one
-        whole-cycle mean. Falls back to the gait-harmonic estimate (same method name, reason
-        saying so) when no period can be established; that is ``"low_confidence"`` when the force
-        oscillates by more than 1 % of the weight (a gait without a whole period in the interval).
-        Without a whole period the weight is the harmonic fit if it is confident, else the plain
-        mean of the interval (see the module notes); the uncertainty is at least the distance
-        between the two.
+        whole-cycle mean. When no period can be established (same method name, reason saying
+        so) the weight is the gait-harmonic fit if that fit is confident, else the plain mean of
+        the interval (see the module notes), the uncertainty at least the distance between the
+        two; that is ``"low_confidence"`` when the force oscillates by more than 1 % of the
+        weight (a gait without a whole period in the interval).
 
     """
     p = prepare(samples_kg, rate_hz, "cycles")

@@ -38,7 +38,7 @@ class SegmentStream:
         self._min_alone_s = min_alone_s
         self._long_crossing_s = long_crossing_s
         self._core_settings = {"weight_tol_rel": weight_tol_rel, "crowd_tol_rel": crowd_tol_rel,
-                            "max_bridge_s": max_bridge_s}
+                               "max_bridge_s": max_bridge_s}
         self._reference = reference_weight
         self._trace = trace
         self.segmenter: Segmenter | None = None
