@@ -39,28 +39,35 @@ def test_import_then_process_weighs_the_herd(tmp_path):
             assert abs(r["weight_kg"] / truth[r["tag"]]["weight_kg"] - 1) < 0.05
 
 
+def _rewritten_weighs_as_the_original(tmp_path, sim, rewrite):
+    """Weights of ``sim``'s session as simulated and with its samples file rows rewritten
+    (``rewrite(t_text, kg_text) -> row``), each through import-csv and process; asserts both
+    find the same crossings with the same tags and weigh at least three, within 1 kg."""
+    lines = (sim / "samples.csv").read_text().splitlines()
+    changed = tmp_path / "changed.csv"
+    changed.write_text("t,force_kg\n" + "".join(
+        rewrite(t, x) + "\n" for t, x in (line.split(",") for line in lines[1:])))
+    got = []
+    for name, samples in (("original", sim / "samples.csv"), ("changed", changed)):
+        rec, out = tmp_path / f"{name}.mcap", tmp_path / f"{name}.jsonl"
+        assert main(["import-csv", "--samples", str(samples), "--rfid", str(sim / "rfid.csv"),
+                     "--out", str(rec)]) == 0
+        assert main(["process", str(rec), "--herd", str(sim / "herd.csv"), "--out", str(out)]) == 0
+        got.append([json.loads(line) for line in out.read_text().splitlines()])
+    assert [r["tag"] for r in got[1]] == [r["tag"] for r in got[0]]
+    weighed = [(a, b) for a, b in zip(*got, strict=True) if a["weight_kg"]]
+    assert len(weighed) >= 3
+    for a, b in weighed:
+        assert b["weight_kg"] == pytest.approx(a["weight_kg"], abs=1.0)
+
+
 def test_times_coarser_than_the_sample_rate_are_spread_and_weigh_as_the_exact_ones(tmp_path, capsys):
     # a 200 Hz session whose times are printed to 0.01 s: every other time repeats. Each repeat
     # was a gap to the segmenter, and not one crossing was found.
     sim = tmp_path / "sim"
     assert main(["sim", "--seed", "3", "--cows", "5", "--rate", "200", "--out", str(sim)]) == 0
-    lines = (sim / "samples.csv").read_text().splitlines()
-    coarse = tmp_path / "coarse.csv"
-    coarse.write_text("t,force_kg\n" + "".join(
-        f"{float(t):.2f},{x}\n" for t, x in (line.split(",") for line in lines[1:])))
-    got = {}
-    for name, samples in (("exact", sim / "samples.csv"), ("coarse", coarse)):
-        rec, out = tmp_path / f"{name}.mcap", tmp_path / f"{name}.jsonl"
-        assert main(["import-csv", "--samples", str(samples), "--rfid", str(sim / "rfid.csv"),
-                     "--out", str(rec)]) == 0
-        assert main(["process", str(rec), "--herd", str(sim / "herd.csv"), "--out", str(out)]) == 0
-        got[name] = [json.loads(line) for line in out.read_text().splitlines()]
+    _rewritten_weighs_as_the_original(tmp_path, sim, lambda t, x: f"{float(t):.2f},{x}")
     assert "sample time(s) repeated the one before" in capsys.readouterr().err
-    assert [r["tag"] for r in got["coarse"]] == [r["tag"] for r in got["exact"]]
-    weighed = [(a, b) for a, b in zip(got["exact"], got["coarse"], strict=True) if a["weight_kg"]]
-    assert len(weighed) >= 3
-    for a, b in weighed:
-        assert b["weight_kg"] == pytest.approx(a["weight_kg"], abs=1.0)
 
 
 @pytest.mark.parametrize("offset_kg", [-60.0, 40.0])
@@ -68,21 +75,7 @@ def test_a_zero_offset_from_the_start_weighs_as_without(tmp_path, offset_kg):
     # an indicator not zeroed (dirt on the platform, a tare off): the segmenter's zero tracking
     # learns the empty platform's level, so the weights are those of the zeroed signal
     sim = _sim(tmp_path, seed=5, cows=8)
-    lines = (sim / "samples.csv").read_text().splitlines()
-    shifted = tmp_path / "shifted.csv"
-    shifted.write_text("t,force_kg\n" + "".join(
-        f"{t},{float(x) + offset_kg:.3f}\n" for t, x in (line.split(",") for line in lines[1:])))
-    got = {}
-    for name, samples in (("zeroed", sim / "samples.csv"), ("shifted", shifted)):
-        rec, out = tmp_path / f"{name}.mcap", tmp_path / f"{name}.jsonl"
-        assert main(["import-csv", "--samples", str(samples), "--rfid", str(sim / "rfid.csv"),
-                     "--out", str(rec)]) == 0
-        assert main(["process", str(rec), "--herd", str(sim / "herd.csv"), "--out", str(out)]) == 0
-        got[name] = [json.loads(line) for line in out.read_text().splitlines()]
-    weighed = [(a, b) for a, b in zip(got["zeroed"], got["shifted"], strict=True) if a["weight_kg"]]
-    assert len(weighed) >= 3 and len(got["zeroed"]) == len(got["shifted"])
-    for a, b in weighed:
-        assert a["tag"] == b["tag"] and b["weight_kg"] == pytest.approx(a["weight_kg"], abs=1.0)
+    _rewritten_weighs_as_the_original(tmp_path, sim, lambda t, x: f"{t},{float(x) + offset_kg:.3f}")
 
 
 def test_repeated_times_are_spread_to_the_next_time_and_a_gap_stays_a_gap():
