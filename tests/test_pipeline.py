@@ -70,10 +70,12 @@ def test_times_coarser_than_the_sample_rate_are_spread_and_weigh_as_the_exact_on
     assert "sample time(s) repeated the one before" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("offset_kg", [-60.0, 40.0])
+@pytest.mark.parametrize("offset_kg", [-60.0, 40.0, 150.0, 600.0])
 def test_a_zero_offset_from_the_start_weighs_as_without(tmp_path, offset_kg):
-    # an indicator not zeroed (dirt on the platform, a tare off): the segmenter's zero tracking
-    # learns the empty platform's level, so the weights are those of the zeroed signal
+    # an indicator not zeroed (dirt on the platform, a tare off, the platform's dead weight):
+    # the zero starts at the steady level the recording begins with and the tracking follows
+    # the empty platform, so the weights are those of the zeroed signal. Above 50 kg (the
+    # empty threshold) the platform looked occupied from the start, and nothing was weighed.
     sim = _sim(tmp_path, seed=5, cows=8)
     _rewritten_weighs_as_the_original(tmp_path, sim, lambda t, x: f"{t},{float(x) + offset_kg:.3f}")
 

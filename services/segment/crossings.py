@@ -178,6 +178,13 @@ class SegmenterParams:
     zero_tau_s : float
         Window of the automatic zero tracking: the zero is the mean filtered load of the last
         this-many seconds of empty platform (of all the empty samples seen, at first), s, > 0.
+    start_zero_s : float
+        The zero the tracking starts from: the median filtered load of the first this-many
+        seconds, if that stretch is steady (peak to peak within half ``empty_threshold_kg``),
+        else 0 kg. An indicator that was not zeroed, or a platform's dead weight, then does not
+        make the platform look occupied for good (every crossing refused). A cow standing
+        still at the very start would be taken as the zero; it is forgotten within
+        ``zero_tau_s`` of empty platform after she leaves. s, >= 0 (0: start from 0 kg).
     max_gap_s : float or None
         A timestamp step longer than this is a gap; ``None`` = 2.5 sample periods.
     max_bridge_s : float
@@ -248,6 +255,7 @@ class SegmenterParams:
     tag_early_s: float = 1.0
     section_timeout_s: float = 60.0
     zero_tau_s: float = 5.0
+    start_zero_s: float = 1.0
     max_gap_s: float | None = None
     max_bridge_s: float = 0.1
     trace_max_s: float = 600.0
@@ -277,7 +285,8 @@ class SegmenterParams:
                      "filter_window_s", "long_crossing_s", "zero_tau_s", "trace_max_s",
                      "expected_read_gap_rel"):
             positive(name)
-        for name in ("edge_guard_s", "tag_lateness_s", "tag_early_s", "max_bridge_s"):
+        for name in ("edge_guard_s", "tag_lateness_s", "tag_early_s", "max_bridge_s",
+                     "start_zero_s"):
             non_negative(name)
         if self.search not in ("dft", "meanshift"):
             raise ValueError(f"search must be 'dft' or 'meanshift', got {self.search!r}")
@@ -614,6 +623,7 @@ class Segmenter:
         self._state = "unknown"  # "unknown" | "empty" | "occupied"
         self._below = 0
         self._zero = 0.0
+        self._start_n = int(round(p.start_zero_s * p.rate_hz))  # 0: the zero starts at 0 kg
         self._episodes: list[_Episode] = []
         self._tags: list[tuple[int, str]] = []  # pending reads, sorted by time
         self._flushed = False
@@ -934,6 +944,8 @@ class Segmenter:
         """
         thr = self.params.empty_threshold_kg
         stop = self._occ_frontier()
+        if self._start_n and not self._start_zero(stop):
+            return
         while self._occ_next < stop:
             j = self._occ_next
             f = self._f[j - self._base : stop - self._base]
@@ -955,6 +967,26 @@ class Segmenter:
             ep = self._episodes[-1] if self._episodes and self._episodes[-1].end is None else None
             if ep is not None:
                 ep.end, ep.right = self._n, "flush"
+
+    def _start_zero(self, stop: int) -> bool:
+        """Set the starting zero from the first ``start_zero_s`` (see ``SegmenterParams``).
+
+        False while that stretch is not all in yet: occupancy waits, so every chunking gives
+        the same zero. The stretch begins at the first filtered sample; a gap within it leaves
+        the zero at 0 kg.
+        """
+        f = self._f[self._occ_next - self._base : stop - self._base]
+        fin = np.flatnonzero(np.isfinite(f))
+        if not fin.size or fin[0] + self._start_n > f.size:
+            if not self._flushed:
+                return False
+        else:
+            w = f[fin[0] : fin[0] + self._start_n]
+            if (np.isfinite(w).all()
+                    and float(np.ptp(w)) <= 0.5 * self.params.empty_threshold_kg):
+                self._zero = float(np.median(w))
+        self._start_n = 0
+        return True
 
     def _occupied(self, ep: _Episode, j: int, g: np.ndarray, thr: float) -> int:
         """Consume occupied samples until the platform has been empty ``empty_hold_s``."""
@@ -1003,7 +1035,8 @@ class Segmenter:
     def _assign_tags(self) -> None:
         horizon = self._tag_horizon()
         self._tag_horizon_seen = max(self._tag_horizon_seen, horizon)
-        occ_t = self._time(self._occ_frontier() - 1) if self._n else -(2**62)
+        occ = self._occ_next if self._start_n else self._occ_frontier()  # see _start_zero
+        occ_t = self._time(occ - 1) if self._n and occ > self._base else -(2**62)
         while self._tags:
             t, tag = self._tags[0]
             if t > horizon or (not self._flushed and t + self._early_ns > occ_t):
@@ -1083,6 +1116,8 @@ class Segmenter:
         if not self.trace:
             self._trace_next = max(self._trace_next, stop)
             return
+        if self._start_n:
+            return  # the zero the trace is drawn from is not known yet
         if stop > j0:
             self._detect(j0, stop)
             sl = slice(j0 - self._base, stop - self._base)

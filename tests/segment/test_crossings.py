@@ -224,6 +224,40 @@ def test_zero_drift_is_tracked_while_empty():
         assert abs(c.samples_kg.mean() - (600.0 + 20 * k)) < 8.0
 
 
+def test_the_zero_starts_at_the_steady_level_the_recording_begins_with():
+    # an indicator not zeroed, or a platform's dead weight: 300 kg from the first sample
+    sc = Scene(120, seed=12)
+    for k, t_on in enumerate([5.0, 40.0, 80.0]):
+        sc.walk(f"C{k}", 600.0 + 20 * k, t_on, 0.5)
+    f = sc.force() + 300.0
+    out, _ = run(sc, force=f)
+    assert len(out) == 3
+    for k, c in enumerate(out):
+        assert c.status == "ok" and inside(c, sc.alone(k))
+        assert abs(c.samples_kg.mean() - (600.0 + 20 * k)) < 8.0
+    # the first second is waited for, so a stream of short batches gives the same
+    chunked = _run_chunked(sc, f, list(range(7, f.size, 7)), [0.5])
+    assert [_key(c) for c in chunked] == [_key(c) for c in out]
+    # starting from 0 kg, the platform looks occupied for good: no cow is weighed right (one
+    # was weighed on a pair of legs plus the offset)
+    old, _ = run(sc, force=f, params=SegmenterParams(rate_hz=sc.rate, start_zero_s=0.0))
+    kg = {f"C{k}": 600.0 + 20 * k for k in range(3)}
+    assert not any(c.status == "ok" and abs(c.samples_kg.mean() - kg[c.tag]) < 8.0 for c in old)
+
+
+def test_a_cow_standing_still_at_the_start_is_forgotten_as_zero_after_she_leaves():
+    sc = Scene(90, seed=13, gait=0.0)
+    sc.add("S", 640.0, [(0.0, 1.8), (4.0, 1.8), (9.0, 4.3)], read=False)  # steady, then off
+    sc.walk("C0", 600.0, 20.0, 0.5)
+    sc.walk("C1", 660.0, 50.0, 0.5)
+    out, _ = run(sc)
+    weighed = {c.tag: c for c in out if c.status == "ok"}
+    assert set(weighed) == {"C0", "C1"}
+    for k, tag in enumerate(("C0", "C1")):
+        assert inside(weighed[tag], sc.alone(k + 1))
+        assert abs(weighed[tag].samples_kg.mean() - sc.cows[k + 1][1]) < 8.0
+
+
 def test_gap_in_timestamps_closes_section_and_is_counted():
     sc = Scene(40, seed=11)
     sc.walk("A", 600.0, 3.0, 0.4)
