@@ -5,7 +5,7 @@ import time
 
 import pytest
 import zenoh
-from conftest import poll
+from conftest import free_port, poll
 
 from shared import bus
 from shared.config import BusSettings
@@ -86,7 +86,9 @@ def test_the_deployed_access_policy_keeps_remote_nodes_read_only(pki, tmp_path, 
     for name in ("farm-ca.pem", "router.pem", "router.key"):
         text = text.replace(f"/certs/{name}", str(pki / name))
     tcp_ep = hub_endpoint
-    tls_ep = f"tls/localhost:{int(hub_endpoint.rsplit(':', 1)[1]) + 1}"
+    # a port of its own: the TCP port + 1, as before, may be taken (a client's local port)
+    tls_port = next(p for p in iter(free_port, None) if p != int(tcp_ep.rsplit(":", 1)[1]))
+    tls_ep = f"tls/localhost:{tls_port}"
     text = text.replace('"tcp/0.0.0.0:7447", "tls/0.0.0.0:7448"', json.dumps(tcp_ep) + ", " + json.dumps(tls_ep))
     conf = tmp_path / "router.json5"
     conf.write_text(text)
