@@ -1190,7 +1190,8 @@ class Segmenter:
         if right_kind == "tag":
             # Her own hind-on is a rise of the same size, and the next cow's step-on can hide
             # behind this cow's front legs leaving at the same moment; so a rise only counts
-            # as the next step-on if this cow still has an acceptable plateau before it.
+            # as the next step-on if this cow still has an acceptable plateau before it, and
+            # is not followed by a stillier one (see _own_hind_on).
             for k in reversed(peaks):
                 if not (ep.sec_cut < k <= b
                         and self._rise(ep, k, lo, hi) >= self.params.step_on_rel * level):
@@ -1200,7 +1201,8 @@ class Segmenter:
                 if read_at is not None:
                     # judged as the choice will judge them: not alone before her own read
                     before = [self._clip_core(ep, sub, read_at + self._guard) for sub in before]
-                if any(self.cost.judge(sub, ref)[0] for sub in before):
+                good = [sub for sub in before if self.cost.judge(sub, ref)[0]]
+                if good and not (ref is not None and self._own_hind_on(ep, k, peaks, b, ref, good)):
                     b_cut = k
                     break
                 if hind_on is None:
@@ -1513,6 +1515,41 @@ class Segmenter:
                           f"{p.crowd_tol_rel:.0%} from her reference {ref:.0f} kg, with another "
                           "cow on the platform: not weighed")
         return chosen, reason
+
+    def _own_hind_on(self, ep: _Episode, k: int, peaks: list[int], b: int, ref: float,
+                     good: list[Subsection]) -> bool:
+        """True if the rise at ``k`` is her own hind-on, not the next cow's step-on.
+
+        ``good``: the stretches before ``k`` that weigh like her. When her tag is read as her
+        front hooves step on (an antenna nearer the entry than ours, or a reader with a long
+        range; thesis §4.1: "identified the time they stepped on the scale with front legs"),
+        the stage after her read holds her front legs and the previous cow's hind legs:
+        "1+1", which weighs like one cow. Then the previous cow's hind legs leave, hers come
+        on, and the rise of that hind-on looked like the next cow's step-on with an
+        acceptable plateau before it: her "2" was cut off, and "1+1" weighed as her.
+
+        After the next cow's step-on the load holds two cows' legs (her "2" and the next
+        cow's front ones, far above her weight, or her hind and the next cow's front ones,
+        "1+1"); after her own hind-on she stands alone. So the rise is hers when the stretch
+        from it to the next transient (or the read ``b``) lasts ``min_alone_s``, weighs
+        within ``weight_tol_rel`` of ``ref``, and its stillest ``min_alone_s`` swings at least
+        ``swing_ratio`` times less than that of every stretch in ``good``: legs of two cows
+        stepping on and off swing the load, one cow alone on four legs does not (the
+        criterion of the swing search). At a slow walk overlap stages can be as quiet; then
+        the rise stays the next cow's step-on, as before.
+        """
+        p = self.params
+        if not p.swing_ratio > 0:
+            return False
+        nxt = min([q for q in peaks if q > k + self._guard] + [b])
+        s0, s1 = k + self._guard, nxt - self._guard
+        if s1 - s0 < self.cost.min_len:
+            return False
+        f = np.array(self._f[s0 - self._base : s1 - self._base]) - ep.zero_kg
+        if not np.isfinite(f).all() or abs(f.mean() - ref) > p.weight_tol_rel * ref:
+            return False
+        after = float(window_std(f, self.cost.min_len).min())
+        return all(self._stillest(sub) >= p.swing_ratio * after for sub in good)
 
     def _stillest(self, sub: Subsection) -> float:
         """Smallest standard deviation of the filtered load over ``min_alone_s`` in ``sub``, kg.

@@ -748,6 +748,29 @@ def test_missed_read_of_the_first_cow_does_not_give_her_plateau_to_the_next():
         assert abs(c.samples_kg.mean() - cow4.weight_kg) < 0.02 * cow4.weight_kg
 
 
+def test_a_read_at_her_step_on_does_not_cut_her_alone_stage_at_her_own_hind_on():
+    # Development session 3032 with the antenna where the ear is as the front hooves step on
+    # (thesis §4.1). After her read come her front legs with the previous cow's hind legs
+    # ("1+1", which weighs like one cow), then her front legs alone, then her hind-on. That
+    # rise was taken for the next cow's step-on, with the "1+1" as the plateau before it:
+    # her "2" was cut off and the "1+1" weighed as her, 7.7 % light. The stretch after the
+    # rise weighs like her and swings far less than the "1+1": she stands alone there.
+    from services.acquire.simulator import SimParams
+
+    s, out = _sim_crossings(3032, 3, 3, SimParams(antenna_x_m=SimParams().head_offset_m))
+    cow = s.cows[3]
+    (c,) = [c for c in out if c.tag == cow.tag]
+    assert c.status in ("ok", "long"), c.reason
+    a, b = (c.t_start_ns - s.t0_ns) / 1e9, (c.t_end_ns - s.t0_ns) / 1e9
+    tol = 1.0 / s.rate_hz
+    assert any(lo - tol <= a and b <= hi + tol for lo, hi in cow.alone_full_s), (a, b)
+    assert abs(c.samples_kg.mean() - cow.weight_kg) < 0.01 * cow.weight_kg
+    truth = {x.tag: x.weight_kg for x in s.cows}
+    for c in out:
+        if c.tag and c.status in ("ok", "long"):
+            assert abs(c.samples_kg.mean() / truth[c.tag] - 1) < 0.02, (c.tag, c.reason)
+
+
 def test_pieces_are_judged_unmerged_when_the_merged_stretch_does_not_weigh_like_her():
     # Development session 3070, cow 3 (628 kg, slow, alone 43.1-47.6 s): her "2" and the
     # "1+1" stages around it weigh within merge_rel of each other, so §5.2's merge made one
