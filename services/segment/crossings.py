@@ -1191,7 +1191,7 @@ class Segmenter:
             # Her own hind-on is a rise of the same size, and the next cow's step-on can hide
             # behind this cow's front legs leaving at the same moment; so a rise only counts
             # as the next step-on if this cow still has an acceptable plateau before it, and
-            # is not followed by a stillier one (see _own_hind_on).
+            # is not followed by a stiller one that weighs like her (see _own_hind_on).
             for k in reversed(peaks):
                 if not (ep.sec_cut < k <= b
                         and self._rise(ep, k, lo, hi) >= self.params.step_on_rel * level):
