@@ -50,6 +50,12 @@ VARIANTS: list[tuple[str, str, dict[str, float]]] = [
                                                              "drift_kg_per_h": 100.0}),
     ("read latency 0.8 s", "the reader reports up to 0.8 s late (default 0.2)",
      {"read_latency_max_s": 0.8}),
+    ("crowded 80 %", "80 % of the cows follow the one before closely (default 40 %)",
+     {"p_crowded": 0.8}),
+    ("missed reads 10 %", "10 % of the tags not read (default 3 %)", {"p_missed_read": 0.1}),
+    ("slow herd", "speeds 0.15-0.6 m/s (default 0.2-1.0)", {"speed_min_m_s": 0.15,
+                                                         "speed_max_m_s": 0.6}),
+    ("fast herd", "speeds 0.5-1.3 m/s", {"speed_min_m_s": 0.5, "speed_max_m_s": 1.3}),
 ]
 
 
