@@ -24,7 +24,7 @@ from services.evaluation import ALT_PHYSICS, run_protocol, score
 from shared.config import Settings
 
 
-def _seeds(text: str) -> list[int]:
+def seed_range(text: str) -> list[int]:
     a, _, b = text.partition("-")
     return list(range(int(a), int(b or a) + 1))
 
@@ -43,7 +43,7 @@ def main() -> None:
         tot = {"weighed": 0, "weighable": 0, "weighed_read": 0, "read": 0, "never": 0, "tagged": 0,
                "wrong": 0}
         untagged_err: list[float] = []
-        seeds = _seeds(args.seeds)
+        seeds = seed_range(args.seeds)
         print(f"{physics} physics, method {args.method}")
         print("seed   MPE %   APE %   weighed/weighable   (with her tag)   (of those read)   never-alone   wrong cow")
         for seed in seeds:

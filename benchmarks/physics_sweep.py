@@ -20,6 +20,7 @@ import argparse
 import dataclasses
 
 import numpy as np
+from evaluate_seeds import seed_range  # the sibling script, run from benchmarks/
 
 from services.acquire.simulator import SimParams
 from services.estimate.core import DEFAULT_METHOD
@@ -59,11 +60,6 @@ VARIANTS: list[tuple[str, str, dict[str, float]]] = [
 ]
 
 
-def _seeds(text: str) -> list[int]:
-    a, _, b = text.partition("-")
-    return list(range(int(a), int(b or a) + 1))
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="1000-1002", help="seed range, e.g. 1000-1002")
@@ -82,7 +78,7 @@ def main() -> None:
         params = dataclasses.replace(SimParams(), **change)
         w = n = bad = weighed = wrong = 0
         worst = 0.0
-        for seed in _seeds(args.seeds):
+        for seed in seed_range(args.seeds):
             result = run_protocol(seed, [method], settings, params, groups=args.groups)
             s = score(result, method, args.groups)
             a, b = s["weighed_of_weighable_any"]

@@ -758,13 +758,7 @@ def test_a_read_at_her_step_on_does_not_cut_her_alone_stage_at_her_own_hind_on()
     from services.acquire.simulator import SimParams
 
     s, out = _sim_crossings(3032, 3, 3, SimParams(antenna_x_m=SimParams().head_offset_m))
-    cow = s.cows[3]
-    (c,) = [c for c in out if c.tag == cow.tag]
-    assert c.status in ("ok", "long"), c.reason
-    a, b = (c.t_start_ns - s.t0_ns) / 1e9, (c.t_end_ns - s.t0_ns) / 1e9
-    tol = 1.0 / s.rate_hz
-    assert any(lo - tol <= a and b <= hi + tol for lo, hi in cow.alone_full_s), (a, b)
-    assert abs(c.samples_kg.mean() - cow.weight_kg) < 0.01 * cow.weight_kg
+    _assert_weighed_in_her_alone_stage(s, out, s.cows[3])
     truth = {x.tag: x.weight_kg for x in s.cows}
     for c in out:
         if c.tag and c.status in ("ok", "long"):
@@ -777,14 +771,7 @@ def test_pieces_are_judged_unmerged_when_the_merged_stretch_does_not_weigh_like_
     # stretch that weighs unlike her and she was not weighed. Judged apart, her "2" is the
     # piece between two transients that weighs like her; it is kept only if flat throughout.
     s, out = _sim_crossings(3070, 3, 7)
-    cow = s.cows[3]
-    mine = [c for c in out if c.tag == cow.tag]
-    assert len(mine) == 1 and mine[0].status in ("ok", "long"), mine[0].reason
-    c = mine[0]
-    a, b = (c.t_start_ns - s.t0_ns) / 1e9, (c.t_end_ns - s.t0_ns) / 1e9
-    tol = 1.0 / s.rate_hz
-    assert any(lo - tol <= a and b <= hi + tol for lo, hi in cow.alone_full_s), (a, b)
-    assert abs(c.samples_kg.mean() - cow.weight_kg) < 0.015 * cow.weight_kg
+    _assert_weighed_in_her_alone_stage(s, out, s.cows[3], rel=0.015)
 
 
 def test_unseen_step_on_of_the_next_cow_is_bounded_by_her_read_at_the_same_pace():
@@ -810,13 +797,7 @@ def test_crowd_overlap_one_stage_before_her_alone_stage_is_not_a_missed_read():
     # hind pair off). The heavy stage between the two plateaus is one leg-pair change each
     # way, not a change of cow, so this is no missed read: §5.2's rightmost plateau is hers.
     s, out = _sim_crossings(2011, 2, 1)
-    cow = s.cows[5]
-    (c,) = [c for c in out if c.tag == cow.tag]
-    assert c.status in ("ok", "long"), c.reason
-    a, b = (c.t_start_ns - s.t0_ns) / 1e9, (c.t_end_ns - s.t0_ns) / 1e9
-    tol = 1.0 / s.rate_hz
-    assert any(lo - tol <= a and b <= hi + tol for lo, hi in cow.alone_full_s), (a, b)
-    assert abs(c.samples_kg.mean() - cow.weight_kg) < 0.015 * cow.weight_kg
+    _assert_weighed_in_her_alone_stage(s, out, s.cows[5], rel=0.015)
 
 
 def test_plateau_ending_long_before_its_transient_is_not_trusted_at_its_right_end():
@@ -873,14 +854,15 @@ def test_expected_read_gap_must_be_positive():
         SegmenterParams(expected_read_gap_rel=0.0)
 
 
-def _assert_weighed_in_her_alone_stage(s, out, cow, why):
-    """Her one crossing is weighed for the reason ``why``, inside her true alone stage, within 1 %."""
+def _assert_weighed_in_her_alone_stage(s, out, cow, why="", rel=0.01):
+    """Her one crossing is weighed (for the reason ``why``) inside her true alone stage,
+    within ``rel`` of her weight."""
     (c,) = [c for c in out if c.tag == cow.tag]
     assert c.status in ("ok", "long") and why in c.reason, c.reason
     a, b = (c.t_start_ns - s.t0_ns) / 1e9, (c.t_end_ns - s.t0_ns) / 1e9
     tol = 1.0 / s.rate_hz
     assert any(lo - tol <= a and b <= hi + tol for lo, hi in cow.alone_full_s), (a, b)
-    assert abs(c.samples_kg.mean() - cow.weight_kg) < 0.01 * cow.weight_kg
+    assert abs(c.samples_kg.mean() - cow.weight_kg) < rel * cow.weight_kg
 
 
 @pytest.mark.parametrize("session, cow_index", [(13040, 3), (2032, 0), (15022, 1)])
