@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 from pathlib import Path
 
@@ -44,7 +45,41 @@ def add_sim_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--groups", type=int, default=1, help="milkings (default %(default)s)")
     p.add_argument("--rate", type=float, default=100.0, help="sample rate, Hz (default %(default)s)")
     p.add_argument("--t0", type=float, default=1_700_000_000.0, help="start, s since epoch")
+    p.add_argument("--physics", choices=("default", "alt"), default="default",
+                   help="simulator physics: ours, or the differently tuned one of evaluate")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="a SimParams field on top of --physics, e.g. antenna_x_m=0.6 (repeatable)")
     p.add_argument("--out", required=True, help="folder for samples.csv, rfid.csv, herd.csv, truth.json")
+
+
+def sim_params(physics: str, settings: list[str], rate_hz: float) -> SimParams:
+    """The :class:`SimParams` of ``walkweigh sim``'s ``--physics``, ``--set`` and ``--rate``.
+
+    Raises
+    ------
+    ValueError
+        An item is not ``NAME=VALUE``, names no ``SimParams`` field, holds no number, or the
+        parameters fail the simulator's checks.
+    """
+    from services.evaluation import ALT_PHYSICS  # here: it loads the estimators and the segmenter
+
+    fields = {f.name: f for f in dataclasses.fields(SimParams)}
+    kw: dict[str, object] = dict(ALT_PHYSICS) if physics == "alt" else {}
+    for item in settings:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep:
+            raise ValueError(f"--set {item!r}: expected NAME=VALUE, e.g. antenna_x_m=0.6")
+        if name not in fields or name == "rate_hz":
+            hint = "use --rate" if name == "rate_hz" else "see SimParams in services/acquire/simulator.py"
+            raise ValueError(f"--set {item!r}: no simulator parameter {name!r} ({hint})")
+        kind = int if fields[name].type in (int, "int") else float
+        try:
+            kw[name] = kind(text)
+        except ValueError:
+            what = "an integer" if kind is int else "a number"
+            raise ValueError(f"--set {item!r}: {text!r} is not {what}") from None
+    return SimParams(**kw, rate_hz=rate_hz)
 
 
 def write_sim(args: argparse.Namespace) -> Path:
@@ -53,16 +88,18 @@ def write_sim(args: argparse.Namespace) -> Path:
     Raises
     ------
     ValueError
-        The simulator cannot run at ``args.rate`` (checked before any file is written).
+        The simulator cannot run at ``args.rate``, or a ``--set`` is wrong (see
+        :func:`sim_params`; checked before any file is written).
     """
-    SimParams(rate_hz=args.rate)  # its checks, before a half-written folder
+    params = sim_params(args.physics, args.set, args.rate)  # its checks, before a half-written folder
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     truth = []
     with open(out / "samples.csv", "w") as fs, open(out / "rfid.csv", "w") as fr:
         fs.write("t,force_kg\n")
         fr.write("t,tag\n")
-        for sess in sim_sessions(args.seed, args.cows, args.groups, args.rate, int(args.t0 * 1e9)):
+        for sess in sim_sessions(args.seed, args.cows, args.groups, args.rate, int(args.t0 * 1e9),
+                                 params):
             t0 = sess.t0_ns / 1e9
             t = t0 + np.arange(len(sess.force_kg)) / sess.rate_hz
             fs.writelines(f"{a:.4f},{b:.3f}\n" for a, b in zip(t, sess.force_kg, strict=True))

@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from services.acquire.simulator import CowTruth
 from services.cli import main
 from services.evaluation import _owner
@@ -50,6 +52,38 @@ def test_sim_at_a_rate_the_simulator_cannot_run_writes_nothing(tmp_path, capsys)
     assert main(["sim", "--rate", "25", "--out", str(tmp_path / "sim")]) != 0
     assert "Nyquist" in capsys.readouterr().err
     assert not (tmp_path / "sim").exists()
+
+
+@pytest.mark.parametrize(("item", "message"), [
+    ("bogus=1", "no simulator parameter 'bogus'"),
+    ("antenna_x_m", "expected NAME=VALUE"),
+    ("antenna_x_m=abc", "'abc' is not a number"),
+    ("group_size=2.5", "'2.5' is not an integer"),
+    ("rate_hz=50", "use --rate"),
+    ("p_stop=2", "p_stop must be in [0, 1]"),
+])
+def test_sim_refuses_a_wrong_parameter_and_writes_nothing(tmp_path, capsys, item, message):
+    assert main(["sim", "--set", item, "--out", str(tmp_path / "sim")]) != 0
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "sim").exists()
+
+
+def test_sim_physics_and_parameters_reach_the_files(tmp_path):
+    # the physics sweep's variants through the CLI path an outside session takes: the tag
+    # read when the front hooves step on comes earlier than with the antenna mid-platform
+    def reads(*extra):
+        out = tmp_path / "_".join(extra or ("default",)).replace("=", "-")
+        assert main(["sim", "--seed", "7", "--cows", "6", *extra, "--out", str(out)]) == 0
+        return [float(line.split(",")[0]) for line in (out / "rfid.csv").read_text().splitlines()[1:]], out
+    base, out0 = reads()
+    early, _ = reads("--set", "antenna_x_m=0.6")
+    assert len(early) == len(base) and all(e < b for e, b in zip(early, base, strict=True))
+    # alt physics: its 15 kg zero offset shows on the empty platform at the start
+    _, out1 = reads("--physics", "alt")
+    first = [float(line.split(",")[1]) for line in (out1 / "samples.csv").read_text().splitlines()[1:51]]
+    assert 10.0 < sum(first) / len(first) < 20.0
+    first0 = [float(line.split(",")[1]) for line in (out0 / "samples.csv").read_text().splitlines()[1:51]]
+    assert abs(sum(first0) / len(first0)) < 3.0
 
 
 def test_train_from_recordings_and_static_weights_then_weigh_with_the_models(tmp_path, capsys):

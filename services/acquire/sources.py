@@ -7,6 +7,7 @@ live service, a replay at ``--max`` speed, and tests.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -61,14 +62,15 @@ def sim_herd(seed: int, n_cows: int) -> list[tuple[str, float]]:
 
 
 def sim_sessions(seed: int, n_cows: int, groups: int, rate_hz: float,
-                 t0_ns: int) -> Iterator[SimSession]:
+                 t0_ns: int, params: SimParams | None = None) -> Iterator[SimSession]:
     """The simulated milkings: one session per group, the same herd each time.
 
     Group ``g`` uses simulator seed ``seed * 1009 + g`` and starts ``GROUP_GAP_S`` after the
-    previous group's last sample. ``groups == 0`` runs forever.
+    previous group's last sample. ``groups == 0`` runs forever. ``params``: the physics
+    (default ``SimParams()``); its ``rate_hz`` is replaced by ``rate_hz``.
     """
     herd = sim_herd(seed, n_cows)
-    params = SimParams(rate_hz=rate_hz)
+    params = dataclasses.replace(params or SimParams(), rate_hz=rate_hz)
     g = 0
     start = t0_ns
     while groups == 0 or g < groups:
