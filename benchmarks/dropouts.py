@@ -21,7 +21,7 @@ import argparse
 import numpy as np
 
 from services.acquire.simulator import SimParams, simulate_session
-from services.evaluation import ALT_PHYSICS, _weighable
+from services.evaluation import PHYSICS, _weighable
 from services.segment.crossings import Segmenter, SegmenterParams
 from shared.config import SegmentSettings
 
@@ -70,9 +70,9 @@ def main() -> None:
     ap.add_argument("--cows", type=int, default=12)
     ap.add_argument("--rate", type=float, default=0.2, help="bursts per second")
     ap.add_argument("--max-len", type=int, default=8, help="longest burst, samples")
-    ap.add_argument("--physics", choices=("default", "alt"), default="default")
+    ap.add_argument("--physics", choices=tuple(PHYSICS), default="default")
     args = ap.parse_args()
-    params = SimParams(**(ALT_PHYSICS if args.physics == "alt" else {}))
+    params = SimParams(**PHYSICS[args.physics])
     bridge = SegmenterParams.max_bridge_s
     ways = {"clean": ("clean", bridge), "drop": ("drop", bridge), "nan": ("nan", bridge),
             "drop, no bridge": ("drop", 0.0), "nan, no bridge": ("nan", 0.0)}

@@ -20,7 +20,7 @@ import numpy as np
 
 from services.acquire.simulator import SimParams
 from services.estimate.core import DEFAULT_METHOD
-from services.evaluation import ALT_PHYSICS, run_protocol, score
+from services.evaluation import PHYSICS, run_protocol, score
 from shared.config import Settings
 
 
@@ -36,8 +36,11 @@ def main() -> None:
     ap.add_argument("--method", default=DEFAULT_METHOD)
     args = ap.parse_args()
     settings = Settings()
+    unknown = [p for p in args.physics.split(",") if p not in PHYSICS]
+    if unknown:
+        ap.error(f"unknown physics {','.join(unknown)} (known: {', '.join(PHYSICS)})")
     for physics in args.physics.split(","):
-        params = SimParams(**(ALT_PHYSICS if physics == "alt" else {}))
+        params = SimParams(**PHYSICS[physics])
         errors: list[float] = []
         met = {"ape": 0, "mpe": 0, "coverage": 0, "never_alone": 0, "wrong_cow": 0}
         tot = {"weighed": 0, "weighable": 0, "weighed_read": 0, "read": 0, "never": 0, "tagged": 0,

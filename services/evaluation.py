@@ -45,6 +45,8 @@ REFERENCE_SPREAD = 0.02
 #: gait shares; the judge of an algorithm that only fits the default physics.
 ALT_PHYSICS = dict(noise_kg=3.0, ringing_hz=9.0, ringing_damping=0.15, heel_strike_frac=0.4,
                    front_share=0.5, leg_spacing_m=1.5, drift_kg_per_h=20.0, zero_offset_kg=15.0)
+#: ``--physics`` name -> the SimParams fields it sets (``evaluate``, ``sim``, the benchmarks).
+PHYSICS: dict[str, dict[str, float]] = {"default": {}, "alt": ALT_PHYSICS}
 
 
 @dataclass
@@ -217,7 +219,7 @@ def _cmd_evaluate(args: argparse.Namespace, environ: Mapping[str, str]) -> int:
         print(f"walkweigh evaluate: unknown method(s) {', '.join(unknown)}; "
               f"known: {', '.join(sorted(ESTIMATORS))}", file=sys.stderr)
         return 2
-    params = SimParams(rate_hz=args.rate, **(ALT_PHYSICS if args.physics == "alt" else {}))
+    params = SimParams(rate_hz=args.rate, **PHYSICS[args.physics])
     result = run_protocol(args.seed, methods, settings, params, args.groups)
     scores = [score(result, m, args.groups) for m in methods]
     if args.json:
@@ -273,7 +275,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=1000, help="held-out seed (development uses < 100)")
     p.add_argument("--groups", type=int, default=9)
     p.add_argument("--rate", type=float, default=100.0, help="sample rate, Hz")
-    p.add_argument("--physics", choices=["default", "alt"], default="default",
+    p.add_argument("--physics", choices=tuple(PHYSICS), default="default",
                    help="alt: a differently tuned simulator (noise, platform, gait)")
     p.add_argument("--methods", default="all", help="comma-separated, or all")
     p.add_argument("--json", action="store_true")

@@ -45,7 +45,7 @@ def add_sim_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--groups", type=int, default=1, help="milkings (default %(default)s)")
     p.add_argument("--rate", type=float, default=100.0, help="sample rate, Hz (default %(default)s)")
     p.add_argument("--t0", type=float, default=1_700_000_000.0, help="start, s since epoch")
-    p.add_argument("--physics", choices=("default", "alt"), default="default",
+    p.add_argument("--physics", choices=("default", "alt"), default="default",  # evaluation.PHYSICS
                    help="simulator physics: ours, or the differently tuned one of evaluate")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="a SimParams field on top of --physics, e.g. antenna_x_m=0.6 (repeatable)")
@@ -61,10 +61,10 @@ def sim_params(physics: str, settings: list[str], rate_hz: float) -> SimParams:
         An item is not ``NAME=VALUE``, names no ``SimParams`` field, holds no number, or the
         parameters fail the simulator's checks.
     """
-    from services.evaluation import ALT_PHYSICS  # here: it loads the estimators and the segmenter
+    from services.evaluation import PHYSICS  # here: it loads the estimators and the segmenter
 
     fields = {f.name: f for f in dataclasses.fields(SimParams)}
-    kw: dict[str, object] = dict(ALT_PHYSICS) if physics == "alt" else {}
+    kw: dict[str, object] = dict(PHYSICS[physics])
     for item in settings:
         name, sep, text = item.partition("=")
         name = name.strip()
