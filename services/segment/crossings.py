@@ -95,7 +95,14 @@ like the cow:
   when the load shows one cow and that plateau weighs more than twice ``weight_tol_rel`` above
   it (a pair of legs never weighs more than the cow: the reference is too low), or more than
   ``weight_tol_rel`` below it on two lone passes in a row that agree (she lost weight, as at
-  calving; once could be her front legs before she backed off); her weighings mend it.
+  calving; once could be her front legs before she backed off); her weighings mend it;
+- where the antenna reads is learned (``read_phase``): on each episode leader with a
+  reference, her read's place between her step-on (the load comes on) and her hind-on (it
+  first weighs like her), a phase that does not depend on her pace. When it is near 0 (the
+  thesis's antenna: cows "identified the time they stepped on the scale with front legs",
+  §4.1) the next cow's read marks her step-on: a rise well before that read is this cow's own
+  hind-on, and when no rise shows the step-on, this cow's stretch ends
+  ``read_step_on_margin_s`` before the read.
 
 Everything depends only on sample values, sample timestamps and tag timestamps: the decision
 points (episode edges, section ends, peak-search windows) are functions of the data, and the
@@ -106,6 +113,7 @@ lateness bound) gives the same crossings.
 from __future__ import annotations
 
 import bisect
+import collections
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -206,6 +214,11 @@ class SegmenterParams:
         section had a plateau weighing like that cow, the chosen interval must start within this
         multiple of the time between that read and hers after her own read (a later start is
         where the next cow, whose read was missed, stands), > 0.
+    expected_read_gap_near_rel : float
+        The same when the antenna reads at the step-on (``read_near_step_on``): her own
+        stretch then starts up to her step-on-to-hind-on time later after her read than with
+        an antenna at mid-platform, and a missed next cow's a gap plus that time after it,
+        >= ``expected_read_gap_rel``.
     plateau_split_rel : float
         The two halves of a chosen interval must have means within this fraction of the
         level (reference weight, else the interval mean), in (0, 1].
@@ -227,6 +240,19 @@ class SegmenterParams:
         In that search, when a second stretch weighs within this fraction of the reference,
         the one whose stillest ``min_alone_s`` swings ``swing_ratio`` times less than the
         others' is taken, and none if no one does, in (0, 1).
+    read_phase_n : int
+        The antenna's place is learned from the last this many episode leaders (the first cow
+        of an episode, with a reference weight): her read's time between her step-on and her
+        hind-on, 0 = at the step-on, 1 = at the hind-on (see
+        :meth:`Segmenter.read_phase`), >= 1.
+    read_near_step_on : float
+        When that learned phase is at most this, the antenna reads the tag as the cow steps
+        on (thesis §4.1), and the next cow's read marks her step-on: a crowded section whose
+        next step-on no rise shows ends ``read_step_on_margin_s`` before that read, and a
+        rise more than this fraction of the read-to-read gap (plus that margin) before the
+        next read is the cow's own hind-on, not the next cow's step-on; 0 or less = off.
+    read_step_on_margin_s : float
+        That margin: the reader's latency and the time a step-on takes, s, >= 0.
     crowd_tol_rel : float
         When another cow shared the platform, the published interval must weigh within this
         fraction of her reference weight (a tighter bar than ``weight_tol_rel``, which picks
@@ -264,11 +290,15 @@ class SegmenterParams:
     unseen_step_on_margin_rel: float = 1.0
     plateau_split_rel: float = 0.05
     expected_read_gap_rel: float = 1.0
+    expected_read_gap_near_rel: float = 1.3
     slow_detector_s: float | None = None
     swing_ratio: float = 2.5
     swing_floor_rel: float = 0.01
     swing_unique_rel: float = 0.05
     crowd_tol_rel: float = 0.08
+    read_phase_n: int = 25
+    read_near_step_on: float = 0.25
+    read_step_on_margin_s: float = 0.25
 
     def __post_init__(self) -> None:
         def positive(name: str) -> None:
@@ -286,8 +316,19 @@ class SegmenterParams:
                      "expected_read_gap_rel"):
             positive(name)
         for name in ("edge_guard_s", "tag_lateness_s", "tag_early_s", "max_bridge_s",
-                     "start_zero_s"):
+                     "start_zero_s", "read_step_on_margin_s"):
             non_negative(name)
+        if not (isinstance(self.read_phase_n, int) and self.read_phase_n >= 1):
+            raise ValueError(f"read_phase_n must be an integer >= 1, got {self.read_phase_n!r}")
+        if not (isinstance(self.read_near_step_on, (int, float))
+                and math.isfinite(self.read_near_step_on)):
+            raise ValueError(f"read_near_step_on must be a finite number, got "
+                             f"{self.read_near_step_on!r}")
+        if not (isinstance(self.expected_read_gap_near_rel, (int, float))
+                and self.expected_read_gap_near_rel >= self.expected_read_gap_rel):
+            raise ValueError("expected_read_gap_near_rel must be >= expected_read_gap_rel "
+                             f"({self.expected_read_gap_rel}), got "
+                             f"{self.expected_read_gap_near_rel!r}")
         if self.search not in ("dft", "meanshift"):
             raise ValueError(f"search must be 'dft' or 'meanshift', got {self.search!r}")
         if self.detector_window_s is not None:
@@ -634,6 +675,8 @@ class Segmenter:
         self._transients: list[int] = []
         # per tag: her last lone pass's plateau far below her reference (see _unmatched_lone)
         self._lone_below_kg: dict[str, float] = {}
+        # where the antenna reads, learned from episode leaders (see read_phase)
+        self._phases: collections.deque[float] = collections.deque(maxlen=p.read_phase_n)
         self.n_nonfinite = 0
         self.n_bridged = 0
         self.n_gaps = 0
@@ -1187,6 +1230,16 @@ class Segmenter:
         # there keeps the "1+1" stage, which can weigh like this cow, out of her section.
         b_cut = b
         hind_on: int | None = None  # the last rise before the read that was her own hind-on
+        near = self._read_near_step_on()
+        if near and read_at is not None:
+            # an antenna that reads as a cow steps on: the next cow stepped on shortly before
+            # her read, within read_near_step_on of her step-on-to-hind-on time (less than
+            # the read-to-read gap) and the reader's latency; an earlier rise is this cow's
+            # own hind-on
+            earliest = b - int(round(self.params.read_near_step_on * (b - read_at)
+                                     + self.params.read_step_on_margin_s * self.params.rate_hz))
+        else:
+            earliest = ep.sec_cut
         if right_kind == "tag":
             # Her own hind-on is a rise of the same size, and the next cow's step-on can hide
             # behind this cow's front legs leaving at the same moment; so a rise only counts
@@ -1202,16 +1255,27 @@ class Segmenter:
                     # judged as the choice will judge them: not alone before her own read
                     before = [self._clip_core(ep, sub, read_at + self._guard) for sub in before]
                 good = [sub for sub in before if self.cost.judge(sub, ref)[0]]
-                if good and not (ref is not None and self._own_hind_on(ep, k, peaks, b, ref, good)):
+                if good and k >= earliest and not (
+                        ref is not None and self._own_hind_on(ep, k, peaks, b, ref, good)):
                     b_cut = k
                     break
                 if hind_on is None:
                     hind_on = k
-        if b_cut != b:
+        b_mine = b_cut  # her stretch ends here
+        if right_kind == "tag" and b_cut == b and ep.n_reads >= 2 and near:
+            # no rise shows the next cow's step-on (her front legs left as the next cow's
+            # stepped on, and "1+1" weighs like one cow), but this antenna reads a tag as its
+            # cow steps on (read_phase): the next cow's read marks it, up to the reader's
+            # latency. The next section still starts at the read (moved earlier, its first
+            # stage, the "1+1", would last longer and could pass for her "2").
+            b_mine = max(ep.sec_cut + 1, b - int(round(self.params.read_step_on_margin_s
+                                                       * self.params.rate_hz)))
+            hind_on = None
+        if b_mine != b:
             # the two step-ons bound this cow's stretch: no subsection may straddle them
-            subs, _, _ = self._subsections(ep, lo, hi, lo_kind, hi_kind, [*forced, b_cut],
+            subs, _, _ = self._subsections(ep, lo, hi, lo_kind, hi_kind, [*forced, b_mine],
                                            merge, swing)
-        mine = [s for s in subs if ep.sec_cut <= (s.start + s.end) // 2 < b_cut]
+        mine = [s for s in subs if ep.sec_cut <= (s.start + s.end) // 2 < b_mine]
         if read_at is not None:
             # the antenna is near mid-platform and the hind hooves are a body length behind
             # the ear: when her tag is read her hind legs are not on yet, so she cannot be
@@ -1283,7 +1347,7 @@ class Segmenter:
                 reason += "; crowded: only the rightmost min_alone_s-long stretch kept"
         if chosen is not None:
             chosen, reason = self._verify(ep, chosen, a, b, right_kind, ref, reason,
-                                          step_on_seen=b_cut != b,
+                                          step_on_seen=b_mine != b,
                                           stood_from=stood_from,
                                           shared=crowded or _two_cows(mine, ref))
         return chosen, reason, mine, crowded, b_cut, plateau_s, peaks
@@ -1335,6 +1399,7 @@ class Segmenter:
         ref = self.reference_weight(ep.sec_tag) if ep.sec_tag is not None else None
         if ref is not None and not (math.isfinite(ref) and ref > 0):
             ref = None
+        self._learn_read_phase(ep, b, ref)  # her own read counts for her own section too
         # her own (first) read: she is not alone with four legs before it
         read_at = ep.sec_read if ep.sec_tag is not None else None
         d = self._decide(ep, b, right_kind, ref, read_at, merge=True)
@@ -1405,6 +1470,40 @@ class Segmenter:
             samples_kg=samples, rate_hz=float(self.params.rate_hz))
         self._published += 1
         return c, b_cut
+
+    def read_phase(self) -> float | None:
+        """Where the antenna reads, learned: the median phase of the read between step-on and hind-on.
+
+        0 = the tag is read as the front hooves step on (thesis §4.1; a read before it counts
+        as 0), 1 = as the hind hooves do; ``None`` until an episode leader was measured.
+        The tag sits on the ear, a fixed distance ahead of the front hooves, and the hind
+        hooves a body length behind them, so the phase does not depend on her pace.
+        """
+        return float(np.median(self._phases)) if self._phases else None
+
+    def _read_near_step_on(self) -> bool:
+        ph = self.read_phase()
+        return ph is not None and ph <= self.params.read_near_step_on
+
+    def _learn_read_phase(self, ep: _Episode, b: int, ref: float | None) -> None:
+        """Measure the read's phase on an episode leader with a reference weight (see :meth:`read_phase`).
+
+        Her step-on is where the load came on (nobody stood on the platform before her); her
+        hind legs are on where the load first weighs like her (within ``weight_tol_rel`` of
+        her reference: her front legs carry about half of it, each hind hoof a quarter),
+        before her section ends. That is hers: the next cow cannot step on before the
+        leader's hind legs are on (a cow is longer than the gap between her hooves).
+        """
+        if (ep.left != "empty" or ep.sec_cut != ep.start or ep.sec_read is None
+                or ref is None):
+            return
+        f = np.array(self._f[ep.start - self._base : b - self._base]) - ep.zero_kg
+        up = np.flatnonzero(f >= (1 - self.params.weight_tol_rel) * ref)
+        if not up.size or up[0] < self._guard:
+            return
+        phase = (ep.sec_read - ep.start) / float(up[0])
+        if -1.0 <= phase <= 1.5:
+            self._phases.append(phase)
 
     def _after_hind_on(self, ep: _Episode, mine: list[Subsection], hind_on: int, a: int, b: int,
                        ref: float, reason: str) -> tuple[Subsection | None, str]:
@@ -1486,9 +1585,11 @@ class Segmenter:
         if own is not None and ep.prev_read is not None and ep.sec_tag is not None:
             gap = own - ep.prev_read
             first = s if stood_from is None else stood_from
-            if gap > 0 and first > own + p.expected_read_gap_rel * gap:
+            rel = (p.expected_read_gap_near_rel if self._read_near_step_on()
+                   else p.expected_read_gap_rel)
+            if gap > 0 and first > own + rel * gap:
                 return None, (reason + f"; but it starts {(first - own) / p.rate_hz:.2f} s after her read, "
-                              f"later than {p.expected_read_gap_rel:g} x the "
+                              f"later than {rel:g} x the "
                               f"{gap / p.rate_hz:.2f} s from the previous cow's read to hers, where "
                               "the next cow's read was due: that cow's read was missed and this "
                               "stretch is hers, not weighed")

@@ -554,10 +554,12 @@ def test_mismatched_arrays_raise():
 def test_unmarked_end_of_alone_stage_is_weighed_from_her_hind_on():
     # B's front legs come on just as A's leave (§5.2 case 3 with "1" of zero length,
     # Fig. 5.15) and B's front pair weighs like A's: "2" runs on into "1+1" with no
-    # transient and no net rise, so only A's hind-on bounds her alone stage.
+    # transient and no net rise, so only A's hind-on bounds her alone stage. Both tags are
+    # read 2 s after the step-on, at one antenna past mid-platform (read phase 0.54: with
+    # reads at the step-on, B's read would mark B's step-on instead).
     v = 0.35
     sc = Scene(30, seed=21)
-    sc.walk("A", 620.0, 2.0, v, read_after_s=0.8)
+    sc.walk("A", 620.0, 2.0, v, read_after_s=2.0)
     t_b = 2.0 + PLATFORM_M / v  # A's front hooves leave the platform
     sc.walk("B", 620.0, t_b, v, read_after_s=2.0)  # same weight: "1+1" = A's hind + A's front
     out, _ = run(sc)
@@ -847,6 +849,72 @@ def test_next_cow_with_a_missed_read_does_not_lend_her_stretch_to_the_cow_before
         if c.status != "unweighable" and c.tag is not None:
             k = _owner(s.cows, (c.t_start_ns - s.t0_ns) / 1e9, (c.t_end_ns - s.t0_ns) / 1e9)
             assert k is None or s.cows[k].tag == c.tag, f"{c.tag} weighed on {s.cows[k].tag}'s stretch"
+
+
+@pytest.mark.parametrize("antenna_x_m, near", [(None, False), (0.6, True), (0.45, True)])
+def test_where_the_antenna_reads_is_learned_from_the_episode_leaders(antenna_x_m, near):
+    # The simulator's antenna at mid-platform (the ear passes it about halfway between the
+    # front and the hind hooves' step-on), where the ear is as the front hooves step on
+    # (thesis §4.1), and 0.15 m before that (read before she steps on: phase 0).
+    from services.acquire.simulator import SimParams, make_herd, simulate_session
+
+    params = SimParams() if antenna_x_m is None else SimParams(antenna_x_m=antenna_x_m)
+    herd = make_herd(5, 54)[:12]
+    s = simulate_session(5012, n_cows=12, params=params, herd=herd)
+    seg = Segmenter(SegmenterParams(rate_hz=s.rate_hz), dict(herd).get)
+    assert seg.read_phase() is None
+    _feed(seg, s)
+    seg.flush()
+    truth = [max(0.0, (c.tag_read_times_s[0] - c.t_on_s) / (c.alone_full_s[0][0] - c.t_on_s))
+             for c in s.cows if c.kind == "single" and c.tag_read_times_s and c.alone_full_s]
+    assert len(seg._phases) >= 3 and truth  # leaders measured, lone cows to compare with
+    assert abs(seg.read_phase() - float(np.median(truth))) < 0.1, (seg.read_phase(), truth)
+    assert seg._read_near_step_on() is near
+
+
+def test_with_the_antenna_at_her_step_on_the_next_read_marks_the_step_on_no_rise_shows():
+    # Development session 1010, antenna where the ear is as the front hooves step on: the
+    # leader (0.88 m/s, alone 6.55-7.6 s) leaves with her front legs as the next cow steps on,
+    # "1+1" weighs like her and no rise marks the step-on; her "2" merged with it into a
+    # stretch running past the next read, and she was refused. This antenna reads a tag as
+    # its cow steps on (learned from the leaders), so the next read marks the step-on.
+    from services.acquire.simulator import SimParams
+
+    geo = SimParams(antenna_x_m=SimParams().head_offset_m)
+    s, out = _sim_crossings(1010, 1, 1, geo)
+    _assert_weighed_in_her_alone_stage(s, out, s.cows[0])
+    _, off = _sim_crossings(1010, 1, 1, geo, read_near_step_on=0.0)
+    (c,) = [c for c in off if c.tag == s.cows[0].tag]
+    assert c.status == "unweighable"
+
+
+@pytest.mark.parametrize("session, cow_index", [(1031, 1), (7000, 3)])
+def test_with_the_antenna_at_her_step_on_her_stretch_starts_later_after_her_read(session,
+                                                                                    cow_index):
+    # Development sessions 1031 (0.26 m/s) and 7000 (0.42 m/s), antenna at the step-on: her
+    # read comes as she steps on, not halfway to her hind-on, so her crowd-clipped stretch
+    # starts up to a step-on-to-hind-on time later after her read than with the simulator's
+    # mid-platform antenna: 6.99 s after it, against 6.43 s from the previous read to hers.
+    # One read-to-read gap refused her; a missed next cow stands a gap plus her whole
+    # step-on-to-hind-on time after the read, and 1.3 gaps leaves both antennas room.
+    from services.acquire.simulator import SimParams
+
+    geo = SimParams(antenna_x_m=SimParams().head_offset_m)
+    args = (session, session // 1000, (session % 1000) // 10, geo)
+    s, out = _sim_crossings(*args)
+    _assert_weighed_in_her_alone_stage(s, out, s.cows[cow_index])
+    _, one = _sim_crossings(*args, expected_read_gap_near_rel=1.0)
+    (c,) = [c for c in one if c.tag == s.cows[cow_index].tag]
+    assert c.status == "unweighable" and "the next cow's read was due" in c.reason
+
+
+@pytest.mark.parametrize("field, value", [("read_phase_n", 0), ("read_phase_n", 2.5),
+                                          ("read_near_step_on", float("nan")),
+                                          ("read_step_on_margin_s", -0.1),
+                                          ("expected_read_gap_near_rel", 0.5)])
+def test_antenna_learning_settings_are_checked(field, value):
+    with pytest.raises(ValueError, match=field):
+        SegmenterParams(**{field: value})
 
 
 def test_expected_read_gap_must_be_positive():
