@@ -635,6 +635,7 @@ class Segmenter:
         self._det_back = self._det.block + self._ld
         self._hold = max(1, int(round(p.empty_hold_s * p.rate_hz)))
         self._guard = int(round(p.edge_guard_s * p.rate_hz))
+        self._read_margin = int(round(p.read_step_on_margin_s * p.rate_hz))
         self._slow = int(round(p.slow_s * p.rate_hz))
         self._pad = 2 * self._ld + self._hold
         self._zero_sum = BlockWindowSum(max(1, int(round(p.zero_tau_s * p.rate_hz))))
@@ -1268,8 +1269,7 @@ class Segmenter:
             # cow steps on (read_phase): the next cow's read marks it, up to the reader's
             # latency. The next section still starts at the read (moved earlier, its first
             # stage, the "1+1", would last longer and could pass for her "2").
-            b_mine = max(ep.sec_cut + 1, b - int(round(self.params.read_step_on_margin_s
-                                                       * self.params.rate_hz)))
+            b_mine = max(ep.sec_cut + 1, b - self._read_margin)
             hind_on = None
         if b_mine != b:
             # the two step-ons bound this cow's stretch: no subsection may straddle them
@@ -1501,8 +1501,8 @@ class Segmenter:
         up = np.flatnonzero(f >= (1 - self.params.weight_tol_rel) * ref)
         if not up.size or up[0] < self._guard:
             return
-        phase = (ep.sec_read - ep.start) / float(up[0])
-        if -1.0 <= phase <= 1.5:
+        phase = (ep.sec_read - ep.start) / float(up[0])  # >= 0: the read is clamped to start
+        if phase <= 1.5:
             self._phases.append(phase)
 
     def _after_hind_on(self, ep: _Episode, mine: list[Subsection], hind_on: int, a: int, b: int,
