@@ -102,7 +102,11 @@ like the cow:
   thesis's antenna: cows "identified the time they stepped on the scale with front legs",
   §4.1) the next cow's read marks her step-on: a rise well before that read is this cow's own
   hind-on, and when no rise shows the step-on, this cow's stretch ends
-  ``read_step_on_margin_s`` before the read.
+  ``read_step_on_margin_s`` before the read;
+- how much a lone cow's load swings is learned from the lone passes
+  (``plateau_tolerances``): a herd or scale whose cows swing more alone than the one-plateau
+  checks were set for (``lone_split_ref``, ``lone_flat_ref``) gets their tolerances scaled
+  by it, never tightened.
 
 Everything depends only on sample values, sample timestamps and tag timestamps: the decision
 points (episode edges, section ends, peak-search windows) are functions of the data, and the
@@ -253,6 +257,19 @@ class SegmenterParams:
         next read is the cow's own hind-on, not the next cow's step-on; 0 or less = off.
     read_step_on_margin_s : float
         That margin: the reader's latency and the time a step-on takes, s, >= 0.
+    swing_learn_n : int
+        How much a cow's load swings while she stands alone is learned from the last this
+        many lone passes (see :meth:`Segmenter.plateau_tolerances`), >= 0 (0 = off).
+    lone_split_ref, lone_flat_ref : float
+        The swing of a lone cow's alone stage that ``plateau_split_rel`` and
+        ``plateau_tol_rel`` were set for: over a stretch of ``min_alone_s - 2 *
+        edge_guard_s``, the difference of its halves' means and the largest departure from
+        its median, as fractions of the level, that one stretch in ten exceeds (median over
+        lone passes of development seeds 1-3, default physics: 0.032 and 0.062), > 0.
+    swing_scale_min, swing_scale_max : float
+        The learned swing over those references scales both tolerances when it exceeds
+        ``swing_scale_min`` (below, the scatter of a median of a few passes), up to
+        ``swing_scale_max``; 1 <= min <= max.
     crowd_tol_rel : float
         When another cow shared the platform, the published interval must weigh within this
         fraction of her reference weight (a tighter bar than ``weight_tol_rel``, which picks
@@ -299,6 +316,11 @@ class SegmenterParams:
     read_phase_n: int = 25
     read_near_step_on: float = 0.25
     read_step_on_margin_s: float = 0.25
+    swing_learn_n: int = 25
+    lone_split_ref: float = 0.032
+    lone_flat_ref: float = 0.062
+    swing_scale_min: float = 1.2
+    swing_scale_max: float = 2.0
 
     def __post_init__(self) -> None:
         def positive(name: str) -> None:
@@ -313,13 +335,20 @@ class SegmenterParams:
 
         for name in ("rate_hz", "min_alone_s", "empty_threshold_kg", "empty_hold_s",
                      "filter_window_s", "long_crossing_s", "zero_tau_s", "trace_max_s",
-                     "expected_read_gap_rel"):
+                     "expected_read_gap_rel", "lone_split_ref", "lone_flat_ref"):
             positive(name)
         for name in ("edge_guard_s", "tag_lateness_s", "tag_early_s", "max_bridge_s",
                      "start_zero_s", "read_step_on_margin_s"):
             non_negative(name)
         if not (isinstance(self.read_phase_n, int) and self.read_phase_n >= 1):
             raise ValueError(f"read_phase_n must be an integer >= 1, got {self.read_phase_n!r}")
+        if not (isinstance(self.swing_learn_n, int) and self.swing_learn_n >= 0):
+            raise ValueError(f"swing_learn_n must be an integer >= 0, got {self.swing_learn_n!r}")
+        if not (isinstance(self.swing_scale_min, (int, float))
+                and isinstance(self.swing_scale_max, (int, float))
+                and 1 <= self.swing_scale_min <= self.swing_scale_max < math.inf):
+            raise ValueError("swing_scale_min and swing_scale_max must satisfy 1 <= min <= max "
+                             f"(finite), got {self.swing_scale_min!r} and {self.swing_scale_max!r}")
         if not (isinstance(self.read_near_step_on, (int, float))
                 and math.isfinite(self.read_near_step_on)):
             raise ValueError(f"read_near_step_on must be a finite number, got "
@@ -678,6 +707,9 @@ class Segmenter:
         self._lone_below_kg: dict[str, float] = {}
         # where the antenna reads, learned from episode leaders (see read_phase)
         self._phases: collections.deque[float] = collections.deque(maxlen=p.read_phase_n)
+        # per lone pass: (halves' difference, departure from the median), see _learn_swing
+        self._lone_swing: collections.deque[tuple[float, float]] = collections.deque(
+            maxlen=max(1, p.swing_learn_n))
         self.n_nonfinite = 0
         self.n_bridged = 0
         self.n_gaps = 0
@@ -1427,7 +1459,7 @@ class Segmenter:
                 d = (d3[0], f"cut where the swing changes (first: {d[1]}): {d3[1]}", *d3[2:])
             else:
                 why = d3[1] if d3[0] is None else (
-                    d3[1] + f"; but its load leaves {self.params.plateau_tol_rel:.0%} of its "
+                    d3[1] + f"; but its load leaves {self.plateau_tolerances()[1]:.0%} of its "
                     "median: not one stage")
                 d = (None, f"{d[1]}; cut where the swing changes too: {why}", *d[2:])
         if (d[0] is None and ref is not None and not d[3]
@@ -1438,6 +1470,9 @@ class Segmenter:
         elif d[0] is not None and ep.sec_tag is not None:
             self._lone_below_kg.pop(ep.sec_tag, None)  # weighed as she weighs: no loss to confirm
         chosen, reason, mine, crowded, b_cut, plateau_s, peaks = d
+        if (chosen is not None and ref is not None and not crowded and ep.left == "empty"
+                and right_kind == "empty" and not _two_cows(mine, ref)):
+            self._learn_swing(ep, chosen)  # after her own choice: it judges the next passes
         ep.sec_alone_seen = plateau_s > 0  # chosen before the last checks
         for pk in peaks:
             if a <= pk < b:
@@ -1470,6 +1505,68 @@ class Segmenter:
             samples_kg=samples, rate_hz=float(self.params.rate_hz))
         self._published += 1
         return c, b_cut
+
+    def plateau_tolerances(self, n: int | None = None) -> tuple[float, float]:
+        """The one-plateau checks' tolerances, scaled by the learned swing of a lone cow.
+
+        Returns ``(split, flat)``: the halves of a published interval of ``n`` samples must
+        weigh within ``split`` of the level, and a stretch found unmerged or by the swing
+        search must stay within ``flat`` of its median. The swing is measured over what a
+        crowd keeps (``min_alone_s - 2 * edge_guard_s``); the halves of a longer interval
+        average over more of her gait, so for ``n`` beyond that the widening of ``split``
+        shrinks in proportion (a 5 s interval whose halves differ by 7 % holds a level
+        change, not a swing). ``plateau_split_rel`` and ``plateau_tol_rel`` were set
+        on a scale whose lone cows swing like ``lone_split_ref`` / ``lone_flat_ref``; a scale
+        or herd whose lone cows swing more (more weight on the front legs, a livelier
+        platform) would refuse most crowded cows' true alone stages with them. Each is scaled
+        by the median of the last ``swing_learn_n`` lone passes' swing over its reference,
+        when that exceeds ``swing_scale_min`` (at most ``swing_scale_max``); never tightened.
+        A lone pass's plateau is the first that weighs like her over her whole alone stage,
+        whose halves average over several strides; the short stretches measured inside it
+        are not what the checks passed, so the learning does not feed on itself.
+        """
+        p = self.params
+        split, flat = p.plateau_split_rel, p.plateau_tol_rel
+        if p.swing_learn_n <= 0 or not self._lone_swing:
+            return split, flat
+        m = np.median(np.array(self._lone_swing), axis=0)
+        out = []
+        for tol, got, ref in ((split, m[0], p.lone_split_ref), (flat, m[1], p.lone_flat_ref)):
+            k = float(got) / ref
+            out.append(tol * min(k, p.swing_scale_max) if k > p.swing_scale_min else tol)
+        kept = self._swing_window()
+        if n is not None and n > kept:
+            out[0] = split + (out[0] - split) * kept / n
+        return out[0], out[1]
+
+    def _swing_window(self) -> int:
+        """Samples of the stretch a crowd keeps, over which a lone pass's swing is measured."""
+        return max(2, self.cost.min_len - 2 * self._guard)
+
+    def _learn_swing(self, ep: _Episode, chosen: Subsection) -> None:
+        """Measure a lone pass's swing (see :meth:`plateau_tolerances`).
+
+        Over every stretch of ``min_alone_s - 2 * edge_guard_s`` (what a crowd keeps) in her
+        published interval, a tenth of that length apart: the difference of its halves' means
+        and its largest departure from its median, over its mean; the value that one stretch
+        in ten exceeds is hers (a stretch lies at any phase of her gait).
+        """
+        if self.params.swing_learn_n <= 0:
+            return
+        n = self._swing_window()
+        f = np.array(self._f[chosen.core_start - self._base : chosen.core_end - self._base])
+        f -= ep.zero_kg
+        if f.size < n or not np.isfinite(f).all():
+            return
+        w = np.lib.stride_tricks.sliding_window_view(f, n)[:: max(1, n // 10)]
+        level = np.abs(w.mean(axis=1))
+        if not np.all(level > 0):
+            return
+        h = n // 2
+        split = np.abs(w[:, :h].mean(axis=1) - w[:, n - h:].mean(axis=1)) / level
+        med = np.median(w, axis=1)
+        flat = np.max(np.abs(w - med[:, None]), axis=1) / np.abs(med)
+        self._lone_swing.append((float(np.percentile(split, 90)), float(np.percentile(flat, 90))))
 
     def read_phase(self) -> float | None:
         """Where the antenna reads, learned: the median phase of the read between step-on and hind-on.
@@ -1606,9 +1703,10 @@ class Segmenter:
         h0, h1 = f[:half], f[f.size - half:]
         h0, h1 = h0[np.isfinite(h0)], h1[np.isfinite(h1)]
         level = ref if ref is not None else chosen.mean_kg
-        if h0.size and h1.size and abs(h0.mean() - h1.mean()) > p.plateau_split_rel * level:
+        split = self.plateau_tolerances(e - s)[0]
+        if h0.size and h1.size and abs(h0.mean() - h1.mean()) > split * level:
             return None, (reason + f"; but its halves weigh {h0.mean():.0f} and "
-                          f"{h1.mean():.0f} kg (> {p.plateau_split_rel:.0%} apart): not one "
+                          f"{h1.mean():.0f} kg (> {split:.0%} apart): not one "
                           "plateau, not weighed")
         f = f[np.isfinite(f)]
         if shared and ref is not None and f.size and abs(f.mean() - ref) > p.crowd_tol_rel * ref:
@@ -1673,7 +1771,7 @@ class Segmenter:
         if not f.size:
             return False
         med = float(np.median(f))
-        return bool(np.all(np.abs(f - med) <= self.params.plateau_tol_rel * abs(med)))
+        return bool(np.all(np.abs(f - med) <= self.plateau_tolerances()[1] * abs(med)))
 
     def _clip_core(self, ep: _Episode, sub: Subsection, first: int) -> Subsection:
         """``sub`` with its core starting no earlier than ``first`` (mean and std redone)."""

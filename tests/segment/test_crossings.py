@@ -917,6 +917,60 @@ def test_antenna_learning_settings_are_checked(field, value):
         SegmenterParams(**{field: value})
 
 
+@pytest.mark.parametrize("session, cow_index", [(1052, 1), (4020, 4)])
+def test_a_herd_that_swings_more_alone_is_judged_by_its_own_lone_passes(session, cow_index):
+    # Development sessions 1052 (cow 1, 0.34 m/s) and 4020 (cow 4, 0.34 m/s) with 60 % of the
+    # weight on the front legs (ours: 55 %): a lone cow's alone stage swings about twice as
+    # much, and these crowded cows' true alone stretches failed the one-plateau checks set
+    # for our herd (halves 5 % apart, or the load leaving 5 % of its median). The lone
+    # passes before them showed how much this herd swings alone.
+    from services.acquire.simulator import SimParams
+
+    geo = SimParams(front_share=0.6)
+    args = (session, session // 1000, (session % 1000) // 10, geo)
+    s, out = _sim_crossings(*args)
+    _assert_weighed_in_her_alone_stage(s, out, s.cows[cow_index])
+    _, off = _sim_crossings(*args, swing_learn_n=0)
+    (c,) = [c for c in off if c.tag == s.cows[cow_index].tag]
+    assert c.status == "unweighable" and "5%" in c.reason, c.reason
+
+
+@pytest.mark.parametrize("front_share, wider", [(None, False), (0.6, True)])
+def test_the_plateau_tolerances_follow_the_lone_passes_swing(front_share, wider):
+    # Our herd's lone passes swing as the tolerances were set for: they stay as set. With
+    # 60 % on the front legs their halves differ about twice as much: that tolerance widens,
+    # up to the cap (in this session their departure from the median does not grow, so the
+    # flatness bar stays; it is never tightened).
+    from services.acquire.simulator import SimParams, make_herd, simulate_session
+
+    params = SimParams() if front_share is None else SimParams(front_share=front_share)
+    herd = make_herd(5, 54)[:12]
+    s = simulate_session(5012, n_cows=12, params=params, herd=herd)
+    p = SegmenterParams(rate_hz=s.rate_hz)
+    seg = Segmenter(p, dict(herd).get)
+    assert seg.plateau_tolerances() == (p.plateau_split_rel, p.plateau_tol_rel)
+    _feed(seg, s)
+    seg.flush()
+    assert len(seg._lone_swing) >= 3  # lone passes measured
+    split, flat = seg.plateau_tolerances()
+    if wider:
+        assert p.plateau_split_rel * p.swing_scale_min < split
+        assert split <= p.swing_scale_max * p.plateau_split_rel
+        assert flat == p.plateau_tol_rel
+    else:
+        assert (split, flat) == (p.plateau_split_rel, p.plateau_tol_rel)
+
+
+@pytest.mark.parametrize("fields", [{"swing_learn_n": -1}, {"swing_learn_n": 2.5},
+                                    {"lone_split_ref": 0.0}, {"lone_flat_ref": float("nan")},
+                                    {"swing_scale_min": 0.9},
+                                    {"swing_scale_min": 1.5, "swing_scale_max": 1.2},
+                                    {"swing_scale_max": float("inf")}])
+def test_swing_learning_settings_are_checked(fields):
+    with pytest.raises(ValueError, match=next(iter(fields))):
+        SegmenterParams(**fields)
+
+
 def test_expected_read_gap_must_be_positive():
     with pytest.raises(ValueError, match="expected_read_gap_rel"):
         SegmenterParams(expected_read_gap_rel=0.0)
