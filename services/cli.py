@@ -110,7 +110,8 @@ def _cmd_process(args: argparse.Namespace, env) -> int:
                 log.warning("%s: %s", args.herd, p)
         if not Path(args.recording).is_file():
             raise ValueError(f"{args.recording} does not exist")
-        results = process_file(args.recording, settings, herd, args.out)
+        learned: dict[str, object] = {}
+        results = process_file(args.recording, settings, herd, args.out, learned)
     except (ValueError, OSError) as exc:
         print(f"walkweigh process: {exc}", file=sys.stderr)
         return 2
@@ -119,6 +120,10 @@ def _cmd_process(args: argparse.Namespace, env) -> int:
             print(json.dumps(r.record()))
     weighed = sum(r.weight_kg is not None for r in results)
     print(f"{len(results)} crossings, {weighed} weighed", file=sys.stderr)
+    if learned:
+        from services.segment.crossings import describe_learned
+
+        print(f"segmenter learned: {describe_learned(learned)}", file=sys.stderr)
     return 0
 
 

@@ -306,7 +306,8 @@ def raw_events(path: str | Path, report: ReadReport | None = None) -> Iterator[R
 
 def process_events(events: Iterable[RawEvent], settings: Settings,
                    reference_weight: Callable[[str], float | None],
-                   stats: dict[str, int] | None = None) -> Iterator[ProcessedCrossing]:
+                   stats: dict[str, int] | None = None,
+                   learned: dict[str, object] | None = None) -> Iterator[ProcessedCrossing]:
     """Segment and weigh a time-ordered stream of raw events (the offline pipeline).
 
     Parameters
@@ -322,6 +323,9 @@ def process_events(events: Iterable[RawEvent], settings: Settings,
         ``samples_not_finite`` (NaN/inf samples), ``samples_bridged`` (samples filled in
         holes up to ``max_bridge_s``), ``gaps`` (longer holes, time steps backwards),
         ``stray_tags`` and ``late_tags``.
+    learned : dict, optional
+        Filled, once the stream ends, with what the segmenter learned of the scale and the
+        herd (:meth:`Segmenter.learned`; left empty if no sample came).
     """
     method = resolve_method(settings.estimate.method)
     use_models(settings.estimate.models_dir)
@@ -371,6 +375,8 @@ def process_events(events: Iterable[RawEvent], settings: Settings,
     yield from weighed(stream.flush())
     if stats is not None:
         stats.update(segmenter_counts(stream))
+    if learned is not None and stream.segmenter is not None:
+        learned.update(stream.segmenter.learned())
 
 
 def segmenter_counts(stream: SegmentStream) -> dict[str, int]:
@@ -383,14 +389,18 @@ def segmenter_counts(stream: SegmentStream) -> dict[str, int]:
 
 
 def process_file(path: str | Path, settings: Settings, herd: dict[str, float],
-                 out: str | Path | None) -> list[ProcessedCrossing]:
-    """``walkweigh process``: weigh every crossing of a recording, write JSON lines."""
+                 out: str | Path | None,
+                 learned: dict[str, object] | None = None) -> list[ProcessedCrossing]:
+    """``walkweigh process``: weigh every crossing of a recording, write JSON lines.
+
+    ``learned``: see :func:`process_events`.
+    """
     report = ReadReport()
     book = ReferenceBook(herd)
     results = []
     # process_events hands over each crossing before it reads on: a cow's next pass is judged
     # with her earlier weighings, as the store gives them live
-    for r in process_events(raw_events(path, report), settings, book):
+    for r in process_events(raw_events(path, report), settings, book, learned=learned):
         book.record(r.crossing.tag, r.weight_kg, r.status)
         results.append(r)
     if report.truncated:

@@ -1,6 +1,7 @@
 """import-csv and process through the real command line, on simulated sessions and bad files."""
 
 import json
+import re
 import subprocess
 import sys
 
@@ -250,3 +251,23 @@ def test_process_without_a_herd_file_weighs_crowded_passes_with_her_earlier_weig
             if r.status == "ok":
                 weighed_before.add(c.tag)
     assert with_reference >= 3, "no pass was weighed with a reference learned from the recording"
+
+
+@pytest.mark.parametrize("extra, where", [([], "after her step-on"),
+                                          (["--set", "antenna_x_m=0.6"], "as the cow steps on")])
+def test_process_tells_what_the_segmenter_learned_of_the_scale(tmp_path, capsys, extra, where):
+    # The technician sees where the antenna was found to read and the one-plateau
+    # tolerances in force at the end, learned from the recording itself.
+    sim = tmp_path / "sim"
+    assert main(["sim", "--seed", "5", "--cows", "12", "--out", str(sim), *extra]) == 0
+    rec = tmp_path / "rec.mcap"
+    assert main(["import-csv", "--samples", str(sim / "samples.csv"), "--rfid", str(sim / "rfid.csv"),
+                 "--out", str(rec)]) == 0
+    capsys.readouterr()
+    assert main(["process", str(rec), "--herd", str(sim / "herd.csv"), "--out",
+                 str(tmp_path / "w.jsonl")]) == 0
+    err = capsys.readouterr().err
+    (line,) = [x for x in err.splitlines() if x.startswith("segmenter learned: ")]
+    assert f"antenna reads {where} (phase " in line, line
+    assert re.search(r"one-plateau tolerances \d+\.\d% \(halves\) / \d+\.\d% \(flatness\) "
+                     r"from [1-9]\d* lone pass", line), line

@@ -23,6 +23,8 @@ def test_up_weighs_every_simulated_cow_and_records_everything(tmp_path, hub_endp
          "--hub", hub_endpoint, "--data-dir", str(data)],
         capture_output=True, text=True, timeout=400, stdin=subprocess.DEVNULL)
     assert cp.returncode == 0, cp.stderr[-3000:]
+    # the segment service tells the technician what it learned of the scale (its log)
+    assert "segmenter learned: " in cp.stderr and "one-plateau tolerances" in cp.stderr
     printed = [json.loads(line) for line in cp.stdout.splitlines() if line.startswith("{")]
 
     (sess,) = list(sim_sessions(SEED, COWS, 1, 100.0, 0))

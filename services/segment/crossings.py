@@ -134,7 +134,8 @@ from services.segment.detector import (
 )
 from services.segment.filters import BlockWindowSum, ZeroFrequencyFilter, window_samples
 
-__all__ = ["Crossing", "Segmenter", "SegmenterParams", "Subsection", "WholeCowCost"]
+__all__ = ["Crossing", "Segmenter", "SegmenterParams", "Subsection", "WholeCowCost",
+           "describe_learned"]
 
 # boundaries that are physical transients ("cut": a cow's step-on found from her tag read)
 _REAL_EDGES = ("peak", "empty", "cut", "swing")
@@ -614,6 +615,20 @@ class _Run:
             else:
                 merged.append(list(d))
         self.done = merged
+
+
+def describe_learned(learned: dict[str, float | int | bool | None]) -> str:
+    """One line on :meth:`Segmenter.learned` for a log or a summary."""
+    ph = learned["read_phase"]
+    if ph is None:
+        antenna = "antenna place not learned yet (no episode leader with a reference weight)"
+    else:
+        where = "as the cow steps on" if learned["read_at_step_on"] else "after her step-on"
+        antenna = (f"antenna reads {where} (phase {ph:.2f} from {learned['leaders']} "
+                   "episode leader(s))")
+    return (f"{antenna}; one-plateau tolerances {learned['plateau_split_rel']:.1%} (halves) / "
+            f"{learned['plateau_tol_rel']:.1%} (flatness) from {learned['lone_passes']} "
+            "lone pass(es)")
 
 
 def _two_cows(mine: list[Subsection], level: float | None) -> bool:
@@ -1567,6 +1582,20 @@ class Segmenter:
         med = np.median(w, axis=1)
         flat = np.max(np.abs(w - med[:, None]), axis=1) / np.abs(med)
         self._lone_swing.append((float(np.percentile(split, 90)), float(np.percentile(flat, 90))))
+
+    def learned(self) -> dict[str, float | int | bool | None]:
+        """What the segmenter has learned of this scale and herd, for the technician.
+
+        ``read_phase`` (see :meth:`read_phase`) from ``leaders`` episode leaders and
+        ``read_at_step_on`` (the antenna reads as the cow steps on); the one-plateau
+        tolerances ``plateau_split_rel`` and ``plateau_tol_rel`` (see
+        :meth:`plateau_tolerances`) from ``lone_passes`` lone passes.
+        """
+        split, flat = self.plateau_tolerances()
+        return {"read_phase": self.read_phase(), "leaders": len(self._phases),
+                "read_at_step_on": self._read_near_step_on(),
+                "plateau_split_rel": split, "plateau_tol_rel": flat,
+                "lone_passes": len(self._lone_swing)}
 
     def read_phase(self) -> float | None:
         """Where the antenna reads, learned: the median phase of the read between step-on and hind-on.

@@ -33,7 +33,7 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from services.segment.crossings import Crossing
+from services.segment.crossings import Crossing, describe_learned
 from services.segment.stream import SegmentStream
 from shared import bus
 from shared import messages as m
@@ -137,7 +137,24 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         bus.subscribe(session, tags_key, m.TagRead, enqueue, on_error),
     ]
 
+    told: list[tuple[object, ...]] = [()]
+
+    def tell_learned() -> None:
+        # the technician's log says when the segmenter's view of the scale changes: where the
+        # antenna reads, the one-plateau tolerances (not every new leader's phase)
+        seg = stream.segmenter
+        if seg is None:
+            return
+        got = seg.learned()
+        key = (got["read_phase"] is None, got["read_at_step_on"],
+               round(float(got["plateau_split_rel"]), 3), round(float(got["plateau_tol_rel"]), 3))
+        if key != told[0]:
+            told[0] = key
+            log.info("segmenter learned: %s", describe_learned(got))
+
     def emit(found: list[Crossing]) -> None:
+        if found:
+            tell_learned()
         for c in found:
             crossings_pub.put(crossing_message(c, b.scale, crossings_pub.next_seq()))
             health.count("crossings_out")

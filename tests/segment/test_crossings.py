@@ -961,6 +961,27 @@ def test_the_plateau_tolerances_follow_the_lone_passes_swing(front_share, wider)
         assert (split, flat) == (p.plateau_split_rel, p.plateau_tol_rel)
 
 
+def test_what_was_learned_is_told_before_and_after_the_first_cows():
+    from services.acquire.simulator import SimParams, make_herd, simulate_session
+    from services.segment.crossings import describe_learned
+
+    herd = make_herd(5, 54)[:12]
+    s = simulate_session(5012, n_cows=12, params=SimParams(front_share=0.6), herd=herd)
+    seg = Segmenter(SegmenterParams(rate_hz=s.rate_hz), dict(herd).get)
+    before = seg.learned()
+    assert before == {"read_phase": None, "leaders": 0, "read_at_step_on": False,
+                      "plateau_split_rel": 0.05, "plateau_tol_rel": 0.05, "lone_passes": 0}
+    assert describe_learned(before).startswith("antenna place not learned yet")
+    _feed(seg, s)
+    seg.flush()
+    after = seg.learned()
+    assert after["leaders"] == len(seg._phases) > 0 and after["lone_passes"] > 0
+    assert after["plateau_split_rel"] == seg.plateau_tolerances()[0] > 0.05
+    text = describe_learned(after)
+    assert "antenna reads after her step-on" in text
+    assert f"{after['plateau_split_rel']:.1%} (halves)" in text
+
+
 @pytest.mark.parametrize("fields", [{"swing_learn_n": -1}, {"swing_learn_n": 2.5},
                                     {"lone_split_ref": 0.0}, {"lone_flat_ref": float("nan")},
                                     {"swing_scale_min": 0.9},
