@@ -270,4 +270,4 @@ def test_process_tells_what_the_segmenter_learned_of_the_scale(tmp_path, capsys,
     (line,) = [x for x in err.splitlines() if x.startswith("segmenter learned: ")]
     assert f"antenna reads {where} (phase " in line, line
     assert re.search(r"one-plateau tolerances \d+\.\d% \(halves\) / \d+\.\d% \(flatness\) "
-                     r"from [1-9]\d* lone pass", line), line
+                     r"from [1-9]\d* lone pass\(es\) and episode leader", line), line

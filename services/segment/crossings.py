@@ -103,7 +103,7 @@ like the cow:
   §4.1) the next cow's read marks her step-on: a rise well before that read is this cow's own
   hind-on, and when no rise shows the step-on, this cow's stretch ends
   ``read_step_on_margin_s`` before the read;
-- how much a lone cow's load swings is learned from the lone passes
+- how much a lone cow's load swings is learned from the lone passes and episode leaders
   (``plateau_tolerances``): a herd or scale whose cows swing more alone than the one-plateau
   checks were set for (``lone_split_ref``, ``lone_flat_ref``) gets their tolerances scaled
   by it, never tightened.
@@ -260,7 +260,8 @@ class SegmenterParams:
         That margin: the reader's latency and the time a step-on takes, s, >= 0.
     swing_learn_n : int
         How much a cow's load swings while she stands alone is learned from the last this
-        many lone passes (see :meth:`Segmenter.plateau_tolerances`), >= 0 (0 = off).
+        many lone passes and episode leaders (see :meth:`Segmenter.plateau_tolerances`),
+        >= 0 (0 = off).
     lone_split_ref, lone_flat_ref : float
         The swing of a lone cow's alone stage that ``plateau_split_rel`` and
         ``plateau_tol_rel`` were set for: over a stretch of ``min_alone_s - 2 *
@@ -627,8 +628,8 @@ def describe_learned(learned: dict[str, float | int | bool | None]) -> str:
         antenna = (f"antenna reads {where} (phase {ph:.2f} from {learned['leaders']} "
                    "episode leader(s))")
     return (f"{antenna}; one-plateau tolerances {learned['plateau_split_rel']:.1%} (halves) / "
-            f"{learned['plateau_tol_rel']:.1%} (flatness) from {learned['lone_passes']} "
-            "lone pass(es)")
+            f"{learned['plateau_tol_rel']:.1%} (flatness) from {learned['swing_passes']} "
+            "lone pass(es) and episode leader(s)")
 
 
 def _two_cows(mine: list[Subsection], level: float | None) -> bool:
@@ -722,7 +723,7 @@ class Segmenter:
         self._lone_below_kg: dict[str, float] = {}
         # where the antenna reads, learned from episode leaders (see read_phase)
         self._phases: collections.deque[float] = collections.deque(maxlen=p.read_phase_n)
-        # per lone pass: (halves' difference, departure from the median), see _learn_swing
+        # per alone stage learned from: (halves' difference, departure from the median)
         self._lone_swing: collections.deque[tuple[float, float]] = collections.deque(
             maxlen=max(1, p.swing_learn_n))
         self.n_nonfinite = 0
@@ -1485,9 +1486,16 @@ class Segmenter:
         elif d[0] is not None and ep.sec_tag is not None:
             self._lone_below_kg.pop(ep.sec_tag, None)  # weighed as she weighs: no loss to confirm
         chosen, reason, mine, crowded, b_cut, plateau_s, peaks = d
-        if (chosen is not None and ref is not None and not crowded and ep.left == "empty"
-                and right_kind == "empty" and not _two_cows(mine, ref)):
-            self._learn_swing(ep, chosen)  # after her own choice: it judges the next passes
+        if chosen is not None and ref is not None and ep.left == "empty":
+            # after her own choice: it judges the next passes
+            if not crowded and right_kind == "empty" and not _two_cows(mine, ref):
+                self._learn_swing(ep, chosen)  # a lone pass
+            elif crowded and ep.sec_cut == ep.start and right_kind == "tag" and b_cut < b:
+                # an episode leader whose stretch runs from her hind-on to the next cow's
+                # step-on, a rise that was seen: two transients bound her alone stage
+                whole = next((m for m in mine if m.start == chosen.start), None)
+                if whole is not None and whole.end <= b_cut:
+                    self._learn_swing(ep, whole)
         ep.sec_alone_seen = plateau_s > 0  # chosen before the last checks
         for pk in peaks:
             if a <= pk < b:
@@ -1534,11 +1542,14 @@ class Segmenter:
         on a scale whose lone cows swing like ``lone_split_ref`` / ``lone_flat_ref``; a scale
         or herd whose lone cows swing more (more weight on the front legs, a livelier
         platform) would refuse most crowded cows' true alone stages with them. Each is scaled
-        by the median of the last ``swing_learn_n`` lone passes' swing over its reference,
-        when that exceeds ``swing_scale_min`` (at most ``swing_scale_max``); never tightened.
-        A lone pass's plateau is the first that weighs like her over her whole alone stage,
-        whose halves average over several strides; the short stretches measured inside it
-        are not what the checks passed, so the learning does not feed on itself.
+        by the median swing of the last ``swing_learn_n`` lone passes and episode leaders
+        over its reference, when that exceeds ``swing_scale_min`` (at most
+        ``swing_scale_max``); never tightened. Both are alone stages the checks did not pick:
+        a lone pass's plateau is the first that weighs like her over her whole alone stage,
+        and an episode leader's runs from her hind-on to the next cow's step-on, a rise that
+        was seen; their halves average over several strides, and the short stretches
+        measured inside them are not what the checks passed, so the learning does not feed
+        on itself.
         """
         p = self.params
         split, flat = p.plateau_split_rel, p.plateau_tol_rel
@@ -1559,10 +1570,10 @@ class Segmenter:
         return max(2, self.cost.min_len - 2 * self._guard)
 
     def _learn_swing(self, ep: _Episode, chosen: Subsection) -> None:
-        """Measure a lone pass's swing (see :meth:`plateau_tolerances`).
+        """Measure the swing of an alone stage (see :meth:`plateau_tolerances`).
 
-        Over every stretch of ``min_alone_s - 2 * edge_guard_s`` (what a crowd keeps) in her
-        published interval, a tenth of that length apart: the difference of its halves' means
+        Over every stretch of ``min_alone_s - 2 * edge_guard_s`` (what a crowd keeps) in the
+        core of ``chosen``, a tenth of that length apart: the difference of its halves' means
         and its largest departure from its median, over its mean; the value that one stretch
         in ten exceeds is hers (a stretch lies at any phase of her gait).
         """
@@ -1589,13 +1600,13 @@ class Segmenter:
         ``read_phase`` (see :meth:`read_phase`) from ``leaders`` episode leaders and
         ``read_at_step_on`` (the antenna reads as the cow steps on); the one-plateau
         tolerances ``plateau_split_rel`` and ``plateau_tol_rel`` (see
-        :meth:`plateau_tolerances`) from ``lone_passes`` lone passes.
+        :meth:`plateau_tolerances`) from ``swing_passes`` lone passes and episode leaders.
         """
         split, flat = self.plateau_tolerances()
         return {"read_phase": self.read_phase(), "leaders": len(self._phases),
                 "read_at_step_on": self._read_near_step_on(),
                 "plateau_split_rel": split, "plateau_tol_rel": flat,
-                "lone_passes": len(self._lone_swing)}
+                "swing_passes": len(self._lone_swing)}
 
     def read_phase(self) -> float | None:
         """Where the antenna reads, learned: the median phase of the read between step-on and hind-on.

@@ -951,7 +951,7 @@ def test_the_plateau_tolerances_follow_the_lone_passes_swing(front_share, wider)
     assert seg.plateau_tolerances() == (p.plateau_split_rel, p.plateau_tol_rel)
     _feed(seg, s)
     seg.flush()
-    assert len(seg._lone_swing) >= 3  # lone passes measured
+    assert len(seg._lone_swing) >= 3  # alone stages measured
     split, flat = seg.plateau_tolerances()
     if wider:
         assert p.plateau_split_rel * p.swing_scale_min < split
@@ -970,12 +970,12 @@ def test_what_was_learned_is_told_before_and_after_the_first_cows():
     seg = Segmenter(SegmenterParams(rate_hz=s.rate_hz), dict(herd).get)
     before = seg.learned()
     assert before == {"read_phase": None, "leaders": 0, "read_at_step_on": False,
-                      "plateau_split_rel": 0.05, "plateau_tol_rel": 0.05, "lone_passes": 0}
+                      "plateau_split_rel": 0.05, "plateau_tol_rel": 0.05, "swing_passes": 0}
     assert describe_learned(before).startswith("antenna place not learned yet")
     _feed(seg, s)
     seg.flush()
     after = seg.learned()
-    assert after["leaders"] == len(seg._phases) > 0 and after["lone_passes"] > 0
+    assert after["leaders"] == len(seg._phases) > 0 and after["swing_passes"] > 0
     assert after["plateau_split_rel"] == seg.plateau_tolerances()[0] > 0.05
     text = describe_learned(after)
     assert "antenna reads after her step-on" in text
