@@ -1285,8 +1285,8 @@ class Segmenter:
             # her read, within read_near_step_on of her step-on-to-hind-on time (less than
             # the read-to-read gap) and the reader's latency; an earlier rise is this cow's
             # own hind-on
-            earliest = b - int(round(self.params.read_near_step_on * (b - read_at)
-                                     + self.params.read_step_on_margin_s * self.params.rate_hz))
+            earliest = (b - int(round(self.params.read_near_step_on * (b - read_at)))
+                        - self._read_margin)
         else:
             earliest = ep.sec_cut
         if right_kind == "tag":

@@ -137,19 +137,20 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         bus.subscribe(session, tags_key, m.TagRead, enqueue, on_error),
     ]
 
-    told: list[tuple[object, ...]] = [()]
+    told: tuple[object, ...] = ()
 
     def tell_learned() -> None:
         # the technician's log says when the segmenter's view of the scale changes: where the
         # antenna reads, the one-plateau tolerances (not every new leader's phase)
+        nonlocal told
         seg = stream.segmenter
         if seg is None:
             return
         got = seg.learned()
         key = (got["read_phase"] is None, got["read_at_step_on"],
                round(float(got["plateau_split_rel"]), 3), round(float(got["plateau_tol_rel"]), 3))
-        if key != told[0]:
-            told[0] = key
+        if key != told:
+            told = key
             log.info("segmenter learned: %s", describe_learned(got))
 
     def emit(found: list[Crossing]) -> None:
