@@ -34,6 +34,9 @@ def main() -> None:
     ap.add_argument("--seeds", default="1000-1019", help="range of held-out seeds, e.g. 1000-1019")
     ap.add_argument("--physics", default="default,alt")
     ap.add_argument("--method", default=DEFAULT_METHOD)
+    ap.add_argument("--warm", action="store_true",
+                    help="each session starts from what the segmenter learned in the seed's "
+                    "sessions before (as the segment service, which keeps it), not as a new scale")
     args = ap.parse_args()
     settings = Settings()
     unknown = [p for p in args.physics.split(",") if p not in PHYSICS]
@@ -47,10 +50,11 @@ def main() -> None:
                "wrong": 0}
         untagged_err: list[float] = []
         seeds = seed_range(args.seeds)
-        print(f"{physics} physics, method {args.method}")
+        print(f"{physics} physics, method {args.method}"
+              + (", warm (learned state carried from session to session)" if args.warm else ""))
         print("seed   MPE %   APE %   weighed/weighable   (with her tag)   (of those read)   never-alone   wrong cow")
         for seed in seeds:
-            result = run_protocol(seed, [args.method], settings, params)
+            result = run_protocol(seed, [args.method], settings, params, warm=args.warm)
             s = score(result, args.method, 9)
             mpe, ape = s["all"]
             w, n = s["weighed_of_weighable_any"]

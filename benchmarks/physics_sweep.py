@@ -65,11 +65,15 @@ def main() -> None:
     ap.add_argument("--seeds", default="1000-1002", help="seed range, e.g. 1000-1002")
     ap.add_argument("--groups", type=int, default=9, help="groups of 6 cows per seed")
     ap.add_argument("--only", default="", help="comma-separated variant names (default: all)")
+    ap.add_argument("--warm", action="store_true",
+                    help="each session starts from what the segmenter learned in the seed's "
+                    "sessions before (a scale that weighs all day), not as a new scale")
     args = ap.parse_args()
     settings = Settings()
     method = DEFAULT_METHOD
     only = {s.strip() for s in args.only.split(",") if s.strip()}
-    print(f"method {method}, seeds {args.seeds}, {args.groups} groups of 6 cows x 3 crossings")
+    print(f"method {method}, seeds {args.seeds}, {args.groups} groups of 6 cows x 3 crossings"
+          + (", warm (learned state carried from session to session)" if args.warm else ""))
     print(f"{'variant':20s} {'weighed/weighable':>18s} {'':>7s} {'> 2 % off':>10s} {'max %':>7s} "
           f"{'wrong cow':>9s}  what changes")
     for name, what, change in VARIANTS:
@@ -79,7 +83,8 @@ def main() -> None:
         w = n = bad = weighed = wrong = 0
         worst = 0.0
         for seed in seed_range(args.seeds):
-            result = run_protocol(seed, [method], settings, params, groups=args.groups)
+            result = run_protocol(seed, [method], settings, params, groups=args.groups,
+                                  warm=args.warm)
             s = score(result, method, args.groups)
             a, b = s["weighed_of_weighable_any"]
             w, n, wrong = w + a, n + b, wrong + s["wrong_cow_weights"]

@@ -97,6 +97,7 @@ def _cmd_import_csv(args: argparse.Namespace, env) -> int:
 
 def _cmd_process(args: argparse.Namespace, env) -> int:
     from services.pipeline import process_file
+    from services.segment.stream import read_learned_file, write_learned_file
     from services.store.db import read_herd_csv
 
     extra = {"estimate": {"method": args.method}}
@@ -110,8 +111,17 @@ def _cmd_process(args: argparse.Namespace, env) -> int:
                 log.warning("%s: %s", args.herd, p)
         if not Path(args.recording).is_file():
             raise ValueError(f"{args.recording} does not exist")
+        start = None
+        if args.learned_from:
+            start = read_learned_file(args.learned_from)
+            if start is None:
+                raise ValueError(f"{args.learned_from} does not exist")
         learned: dict[str, object] = {}
-        results = process_file(args.recording, settings, herd, args.out, learned)
+        state: dict[str, object] = {}
+        results = process_file(args.recording, settings, herd, args.out, learned,
+                               learned_from=start, learned_to=state)
+        if args.learned_to and state:
+            write_learned_file(args.learned_to, state)
     except (ValueError, OSError) as exc:
         print(f"walkweigh process: {exc}", file=sys.stderr)
         return 2
@@ -213,6 +223,12 @@ def _add_process(sub: argparse._SubParsersAction) -> None:
                    "has good weighings in the recording, as the store gives it live)")
     p.add_argument("--out", help="JSON-lines output (default: standard output)")
     p.add_argument("--method", help="estimator (default: chosen by measurement)")
+    p.add_argument("--learned-from", metavar="FILE",
+                   help="start from what a segmenter learned of the scale (the segment "
+                   "service's segmenter-FARM-SCALE.json in the data dir, or a --learned-to "
+                   "file); default: as a new scale")
+    p.add_argument("--learned-to", metavar="FILE",
+                   help="write what the segmenter learned here at the end")
     p.set_defaults(func=_cmd_process)
 
 

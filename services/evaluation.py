@@ -63,15 +63,26 @@ class _Row:
     untagged: dict[str, float] = field(default_factory=dict)  # weights of her pass without a tag
 
 
-def _segment(sess, refs: Mapping[str, float], settings: Settings) -> list[Crossing]:
-    stream = SegmentStream.from_settings(settings.segment, refs.get)
+def _segment(sess, refs: Mapping[str, float], settings: Settings,
+             learned: dict[str, object] | None = None) -> list[Crossing]:
+    """The session's crossings.
+
+    ``learned``, if given, is the state started from, replaced by the state at the end (a
+    scale that weighs session after session).
+    """
+    stream = SegmentStream.from_settings(settings.segment, refs.get,
+                                         learned_state=learned or None)
     out: list[Crossing] = []
     for ev in session_events(sess, 20):
         if isinstance(ev, Samples):
             out += stream.samples(ev.t_ns, ev.force_kg, ev.rate_hz)
         elif isinstance(ev, TagEvent):
             out += stream.tag(ev.t_ns, ev.tag)
-    return out + stream.flush()
+    out += stream.flush()
+    if learned is not None:
+        learned.clear()
+        learned.update(stream.learned_state() or {})
+    return out
 
 
 def _weighable(c: CowTruth, min_alone_s: float) -> bool:
@@ -90,8 +101,12 @@ def _owner(cows: Sequence[CowTruth], a_s: float, b_s: float) -> int | None:
 
 
 def run_protocol(seed: int, methods: Sequence[str], settings: Settings, params: SimParams,
-                 groups: int = 9, cows_per_group: int = 6, repeats: int = 3) -> dict[str, object]:
+                 groups: int = 9, cows_per_group: int = 6, repeats: int = 3,
+                 warm: bool = False) -> dict[str, object]:
     """Simulate the §7.5 protocol and weigh every crossing with every method.
+
+    Each session is segmented as by a new scale, unless ``warm``: then the segmenter starts
+    each session from what it learned in the ones before (as the segment service does).
 
     Returns
     -------
@@ -105,6 +120,7 @@ def run_protocol(seed: int, methods: Sequence[str], settings: Settings, params: 
     rows: list[_Row] = []
     untagged = dict.fromkeys(methods, 0)
     wrong_cow = dict.fromkeys(methods, 0)
+    learned: dict[str, object] | None = {} if warm else None
     for g in range(groups):
         group = herd[g * cows_per_group:(g + 1) * cows_per_group]
         for rep in range(repeats):
@@ -118,7 +134,7 @@ def run_protocol(seed: int, methods: Sequence[str], settings: Settings, params: 
                            not cow.alone_full_s, bool(cow.tag_read_times_s))
                 rows.append(row)
                 by_tag.setdefault(cow.tag, row)
-            for c in _segment(sess, refs, settings):
+            for c in _segment(sess, refs, settings, learned):
                 row = by_tag.get(c.tag) if c.tag else None
                 k = _owner(sess.cows, (c.t_start_ns - sess.t0_ns) / 1e9, (c.t_end_ns - sess.t0_ns) / 1e9)
                 owner = rows[first + k] if k is not None else None

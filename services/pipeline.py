@@ -307,7 +307,9 @@ def raw_events(path: str | Path, report: ReadReport | None = None) -> Iterator[R
 def process_events(events: Iterable[RawEvent], settings: Settings,
                    reference_weight: Callable[[str], float | None],
                    stats: dict[str, int] | None = None,
-                   learned: dict[str, object] | None = None) -> Iterator[ProcessedCrossing]:
+                   learned: dict[str, object] | None = None,
+                   learned_from: dict[str, object] | None = None,
+                   learned_to: dict[str, object] | None = None) -> Iterator[ProcessedCrossing]:
     """Segment and weigh a time-ordered stream of raw events (the offline pipeline).
 
     Parameters
@@ -326,10 +328,16 @@ def process_events(events: Iterable[RawEvent], settings: Settings,
     learned : dict, optional
         Filled, once the stream ends, with what the segmenter learned of the scale and the
         herd (:meth:`Segmenter.learned`; left empty if no sample came).
+    learned_from : dict, optional
+        A learned state to start from (:meth:`Segmenter.learned_state`, as the segment
+        service keeps it): the recording is segmented as by a segmenter that had learned it.
+    learned_to : dict, optional
+        Filled, once the stream ends, with the segmenter's learned state.
     """
     method = resolve_method(settings.estimate.method)
     use_models(settings.estimate.models_dir)
-    stream = SegmentStream.from_settings(settings.segment, reference_weight, trace=False)
+    stream = SegmentStream.from_settings(settings.segment, reference_weight, trace=False,
+                                         learned_state=learned_from)
 
     def weighed(found: list[Crossing]) -> Iterator[ProcessedCrossing]:
         for c in found:
@@ -377,6 +385,8 @@ def process_events(events: Iterable[RawEvent], settings: Settings,
         stats.update(segmenter_counts(stream))
     if learned is not None and stream.segmenter is not None:
         learned.update(stream.segmenter.learned())
+    if learned_to is not None:
+        learned_to.update(stream.learned_state() or {})
 
 
 def segmenter_counts(stream: SegmentStream) -> dict[str, int]:
@@ -390,17 +400,20 @@ def segmenter_counts(stream: SegmentStream) -> dict[str, int]:
 
 def process_file(path: str | Path, settings: Settings, herd: dict[str, float],
                  out: str | Path | None,
-                 learned: dict[str, object] | None = None) -> list[ProcessedCrossing]:
+                 learned: dict[str, object] | None = None,
+                 learned_from: dict[str, object] | None = None,
+                 learned_to: dict[str, object] | None = None) -> list[ProcessedCrossing]:
     """``walkweigh process``: weigh every crossing of a recording, write JSON lines.
 
-    ``learned``: see :func:`process_events`.
+    ``learned``, ``learned_from``, ``learned_to``: see :func:`process_events`.
     """
     report = ReadReport()
     book = ReferenceBook(herd)
     results = []
     # process_events hands over each crossing before it reads on: a cow's next pass is judged
     # with her earlier weighings, as the store gives them live
-    for r in process_events(raw_events(path, report), settings, book, learned=learned):
+    for r in process_events(raw_events(path, report), settings, book, learned=learned,
+                            learned_from=learned_from, learned_to=learned_to):
         book.record(r.crossing.tag, r.weight_kg, r.status)
         results.append(r)
     if report.truncated:

@@ -165,6 +165,10 @@ class SegmentSettings:
     max_bridge_s : float
         A hole in the samples (lost frames, NaN) up to this long is filled by a straight line
         instead of ending the crossing, s, >= 0 (0: never).
+    keep_learned : bool
+        The segment service keeps what it learned of the scale (where the antenna reads, how
+        a lone cow's load swings) in ``<store.data_dir>/segmenter-<farm>-<scale>.json`` and
+        starts from it after a restart.
     """
 
     min_alone_s: float = 1.0
@@ -173,6 +177,7 @@ class SegmentSettings:
     weight_tol_rel: float = 0.1
     crowd_tol_rel: float = 0.08
     max_bridge_s: float = 0.1
+    keep_learned: bool = True
 
     def __post_init__(self) -> None:
         for name in ("weight_tol_rel", "crowd_tol_rel"):

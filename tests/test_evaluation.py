@@ -123,3 +123,22 @@ def test_train_with_no_known_cow_is_a_clear_error(tmp_path, capsys):
     static.write_text("tag,reference_weight_kg\n999000000000001,600\n")
     assert main(["train", str(rec), "--static", str(static), "--out", str(tmp_path / "m")]) == 2
     assert "usable crossings" in capsys.readouterr().err
+
+
+def test_a_warm_protocol_starts_each_session_from_what_the_ones_before_taught():
+    # run_protocol(warm=True), as physics_sweep.py --warm: a scale that weighs all day. With
+    # 60 % on the front legs, a new segmenter per session judges a session's first cows by
+    # our herd's swing; carried over, the swing of the sessions before.
+    import dataclasses
+
+    from services.acquire.simulator import SimParams
+    from services.evaluation import run_protocol, score
+    from shared.config import Settings
+
+    params = dataclasses.replace(SimParams(), front_share=0.6)
+    got = {}
+    for warm in (False, True):
+        result = run_protocol(1, ["cycles"], Settings(), params, groups=4, warm=warm)
+        got[warm] = score(result, "cycles", 4)["weighed_of_weighable_any"]
+    assert got[True][1] == got[False][1]  # the same passes
+    assert got[True][0] > got[False][0], got

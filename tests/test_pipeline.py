@@ -271,3 +271,78 @@ def test_process_tells_what_the_segmenter_learned_of_the_scale(tmp_path, capsys,
     assert f"antenna reads {where} (phase " in line, line
     assert re.search(r"one-plateau tolerances \d+\.\d% \(halves\) / \d+\.\d% \(flatness\) "
                      r"from [1-9]\d* lone pass\(es\) and episode leader", line), line
+
+
+def _recording(tmp_path, seed, cows, *sim_args):
+    """A simulated session imported as a recording, and its HERD.csv."""
+    sim = tmp_path / f"sim{seed}"
+    assert main(["sim", "--seed", str(seed), "--cows", str(cows), "--out", str(sim), *sim_args]) == 0
+    rec = tmp_path / f"rec{seed}.mcap"
+    assert main(["import-csv", "--samples", str(sim / "samples.csv"), "--rfid", str(sim / "rfid.csv"),
+                 "--out", str(rec)]) == 0
+    return rec, sim / "herd.csv"
+
+
+def test_process_starts_from_what_a_segmenter_learned_and_keeps_what_it_learns(tmp_path, capsys):
+    # --learned-to keeps the state at the end; --learned-from starts from such a file (or the
+    # segment service's): the crossings are exactly those of the core started from it.
+    import numpy as np
+
+    from services.segment.stream import SegmentStream, read_learned_file
+    from shared.config import Settings
+    from shared.recording import raw_inputs
+
+    fs = ["--set", "front_share=0.6"]
+    first, herd1 = _recording(tmp_path, 5, 12, *fs)
+    second, herd2 = _recording(tmp_path, 9, 8, *fs)
+    kept, kept2 = tmp_path / "learned.json", tmp_path / "after.json"
+    assert main(["process", str(first), "--herd", str(herd1), "--out", str(tmp_path / "1.jsonl"),
+                 "--learned-to", str(kept)]) == 0
+    state = read_learned_file(kept)
+    assert state is not None and state["read_phases"] and state["lone_swing"]
+    capsys.readouterr()
+
+    def leaders(err: str) -> int:
+        (line,) = [x for x in err.splitlines() if x.startswith("segmenter learned: ")]
+        return int(re.search(r"from (\d+) episode leader", line).group(1))
+
+    assert main(["process", str(second), "--herd", str(herd2), "--out", str(tmp_path / "cold.jsonl")]) == 0
+    cold = leaders(capsys.readouterr().err)
+    out = tmp_path / "warm.jsonl"
+    assert main(["process", str(second), "--herd", str(herd2), "--out", str(out),
+                 "--learned-from", str(kept), "--learned-to", str(kept2)]) == 0
+    warm = leaders(capsys.readouterr().err)
+    assert warm == min(25, cold + len(state["read_phases"])) > cold
+    after = read_learned_file(kept2)
+
+    herd = {line.split(",")[0]: float(line.split(",")[1])
+            for line in herd2.read_text().splitlines()[1:]}
+    s = Settings().segment
+    live = SegmentStream(s.min_alone_s, s.long_crossing_s, herd.get, learned_state=state)
+    found = []
+    for msg in raw_inputs(second):
+        if isinstance(msg, m.SampleBatch):
+            found += live.samples(np.asarray(msg.sample_t_ns, np.int64), np.asarray(msg.force_kg, float),
+                                  m.batch_rate_hz(msg))
+        else:
+            found += live.tag(msg.t_ns, msg.tag)
+    found += live.flush()
+    printed = [json.loads(x) for x in out.read_text().splitlines()]
+    assert len(found) == len(printed) >= 6
+    assert [round(c.t_off_ns / 1e9, 6) for c in found] == [round(p["t"], 6) for p in printed]
+    assert [c.tag for c in found] == [p["tag"] for p in printed]
+    assert live.learned_state() == after
+
+
+@pytest.mark.parametrize("content, message", [(None, "does not exist"),
+                                              ("{not json", "not a segmenter learned-state file"),
+                                              ('{"version": 1, "read_phases": [7]}',
+                                               "read_phases holds 7")])
+def test_process_refuses_a_learned_state_it_cannot_read(tmp_path, capsys, content, message):
+    rec, herd = _recording(tmp_path, 5, 4)
+    bad = tmp_path / "learned.json"
+    if content is not None:
+        bad.write_text(content)
+    assert main(["process", str(rec), "--herd", str(herd), "--learned-from", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "walkweigh process: " in err and message in err and str(bad) in err, err

@@ -43,6 +43,8 @@ def test_kill_9_and_restart_every_crossing_gets_one_weight(tmp_path, hub_endpoin
     log = up.log()
     assert rc == 0, log[-3000:]
     assert f"{victim} exited with code -9: restarting" in log
+    if victim == "segment":  # it starts from what it had learned of the scale
+        assert "resuming what the segmenter learned of this scale" in log, log[-3000:]
 
     # The crossings of the session, from the recording the store made of the raw input.
     (rec,) = sorted((up.data / "recordings").glob("*.mcap"))

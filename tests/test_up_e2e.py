@@ -25,6 +25,11 @@ def test_up_weighs_every_simulated_cow_and_records_everything(tmp_path, hub_endp
     assert cp.returncode == 0, cp.stderr[-3000:]
     # the segment service tells the technician what it learned of the scale (its log)
     assert "segmenter learned: " in cp.stderr and "one-plateau tolerances" in cp.stderr
+    # and keeps it for its next start, in the data folder
+    from services.segment.stream import read_learned_file
+
+    kept = read_learned_file(data / "segmenter-demo-scale1.json")
+    assert kept is not None and kept["read_phases"], "the segment service kept nothing it learned"
     printed = [json.loads(line) for line in cp.stdout.splitlines() if line.startswith("{")]
 
     (sess,) = list(sim_sessions(SEED, COWS, 1, 100.0, 0))

@@ -632,6 +632,49 @@ def describe_learned(learned: dict[str, float | int | bool | None]) -> str:
             "lone pass(es) and episode leader(s)")
 
 
+#: Version of :meth:`Segmenter.learned_state`'s layout; a file of another version is refused.
+LEARNED_STATE_VERSION = 1
+
+
+def check_learned_state(state: object) -> dict[str, object]:
+    """A learned state (:meth:`Segmenter.learned_state`) checked and normalised.
+
+    Raises ``ValueError`` saying what is wrong: it comes from a file a technician can edit or
+    a disk can corrupt, and a wrong antenna phase or swing would silently move every weight.
+    """
+    if not isinstance(state, dict):
+        raise ValueError(f"learned state must be a JSON object, not {type(state).__name__}")
+    version = state.get("version")
+    if version != LEARNED_STATE_VERSION:
+        raise ValueError(f"learned state version {version!r}, this walkweigh reads "
+                         f"{LEARNED_STATE_VERSION}")
+
+    def numbers(name: str, lo: float, hi: float, per_item: int) -> list:
+        raw = state.get(name, [])
+        if not isinstance(raw, list):
+            raise ValueError(f"learned state: {name} must be a list")
+        out = []
+        for item in raw:
+            vals = item if per_item > 1 else [item]
+            if (not isinstance(vals, list | tuple) or len(vals) != per_item
+                    or not all(isinstance(v, int | float) and not isinstance(v, bool)
+                               and math.isfinite(v) and lo <= v <= hi for v in vals)):
+                raise ValueError(f"learned state: {name} holds {item!r}, not "
+                                 f"{per_item} number(s) in [{lo:g}, {hi:g}]")
+            out.append([float(v) for v in vals] if per_item > 1 else float(vals[0]))
+        return out
+
+    below = state.get("lone_below_kg", {})
+    if not isinstance(below, dict) or not all(
+            isinstance(k, str) and isinstance(v, int | float) and not isinstance(v, bool)
+            and math.isfinite(v) and v > 0 for k, v in below.items()):
+        raise ValueError("learned state: lone_below_kg must map tags to weights > 0 kg")
+    return {"version": LEARNED_STATE_VERSION,
+            "read_phases": numbers("read_phases", 0.0, 1.5, 1),
+            "lone_swing": numbers("lone_swing", 0.0, 1.0, 2),
+            "lone_below_kg": {k: float(v) for k, v in below.items()}}
+
+
 def _two_cows(mine: list[Subsection], level: float | None) -> bool:
     """More than one cow's weight on the platform at some point of the section."""
     return level is not None and bool(mine) and max(x.mean_kg for x in mine) > 1.3 * level
@@ -1418,7 +1461,7 @@ class Segmenter:
           did too, within ``plateau_split_rel`` of it: she lost weight (calving: 8-12 % in a
           day). Once is not enough: standing on her front legs before backing off, a cow
           weighs 0.55-0.8 of herself on them. The first pass so is remembered (in this
-          segmenter: a restart forgets it and only delays her weighing).
+          segmenter; :meth:`learned_state` carries it over a restart).
 
         Returns the decision to publish, or ``None`` to keep ``d`` (refused).
         """
@@ -1607,6 +1650,31 @@ class Segmenter:
                 "read_at_step_on": self._read_near_step_on(),
                 "plateau_split_rel": split, "plateau_tol_rel": flat,
                 "swing_passes": len(self._lone_swing)}
+
+    def learned_state(self) -> dict[str, object]:
+        """What was learned, to carry over a restart (JSON-ready; see :meth:`restore_learned`).
+
+        The antenna's read phases (:meth:`read_phase`), the alone stages' swings
+        (:meth:`plateau_tolerances`) and the cows whose last lone pass weighed far below
+        their reference (see ``_unmatched_lone``): without them a restarted segmenter weighs
+        as on a new scale until it has seen enough cows again.
+        """
+        return {"version": LEARNED_STATE_VERSION, "read_phases": list(self._phases),
+                "lone_swing": [list(x) for x in self._lone_swing],
+                "lone_below_kg": dict(self._lone_below_kg)}
+
+    def restore_learned(self, state: object) -> None:
+        """Start from a :meth:`learned_state` (checked by :func:`check_learned_state`).
+
+        Only the newest ``read_phase_n`` / ``swing_learn_n`` entries are kept, as if learned.
+        """
+        got = check_learned_state(state)
+        self._phases.clear()
+        self._phases.extend(got["read_phases"])  # type: ignore[arg-type]
+        self._lone_swing.clear()
+        if self.params.swing_learn_n > 0:
+            self._lone_swing.extend(tuple(x) for x in got["lone_swing"])  # type: ignore[union-attr]
+        self._lone_below_kg = dict(got["lone_below_kg"])  # type: ignore[arg-type]
 
     def read_phase(self) -> float | None:
         """Where the antenna reads, learned: the median phase of the read between step-on and hind-on.

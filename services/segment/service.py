@@ -19,22 +19,27 @@ after the session opens, can reach no cache yet). What comes both from a cache a
 once. Detector traces are not published for what it segments from the caches (its previous
 run published most of them; the trace of the time it was down is missing from the viewer and
 the recording).
+
+What the core learned of the scale (where the antenna reads, how a lone cow's load swings) is
+kept in the data folder (:func:`learned_file`) whenever it changes, and a restart starts from it.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import queue
 import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
+from pathlib import Path
 
 import numpy as np
 
 from services.segment.crossings import Crossing, describe_learned
-from services.segment.stream import SegmentStream
+from services.segment.stream import SegmentStream, read_learned_file, write_learned_file
 from shared import bus
 from shared import messages as m
 from shared.config import Settings
@@ -101,10 +106,42 @@ class ReferenceCache:
         return hit[1]
 
 
+def learned_file(settings: Settings) -> Path | None:
+    """Where the segment service keeps what it learned of its scale (None: ``keep_learned`` off)."""
+    if not settings.segment.keep_learned:
+        return None
+    b = settings.bus
+    return Path(settings.store.data_dir) / f"segmenter-{b.farm}-{b.scale}.json"
+
+
+def _resume(path: Path | None, health: Health) -> dict[str, object] | None:
+    """The learned state kept in ``path``; a bad file is set aside (``.rejected``) and told."""
+    if path is None:
+        return None
+    try:
+        state = read_learned_file(path)
+    except (ValueError, OSError) as exc:
+        health.count("learned_state_rejected")
+        bad = path.with_name(path.name + ".rejected")
+        try:
+            os.replace(path, bad)
+        except OSError:
+            bad = path
+        log.warning("%s; kept as %s, learning the scale afresh", exc, bad)
+        return None
+    if state is not None:
+        log.info("resuming what the segmenter learned of this scale (%s): %d read phase(s), "
+                 "%d swing(s) of alone stages; delete the file after moving the antenna",
+                 path, len(state["read_phases"]), len(state["lone_swing"]))  # type: ignore[arg-type]
+    return state
+
+
 def main(session, settings: Settings, stop: threading.Event) -> int:
     """Segment until ``stop`` is set, then close what is open and publish it."""
     b = settings.bus
     health = Health(session, settings, "segment")
+    state_path = learned_file(settings)
+    kept = _resume(state_path, health)
     crossings_pub = bus.Publisher(session, KEYS["crossings"].expr(b.farm, b.scale))
     trace_pub = bus.Publisher(session, KEYS["trace"].expr(b.farm, b.scale))
     inbox: queue.Queue[m.Message] = queue.Queue(maxsize=10_000)
@@ -115,7 +152,7 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         health.count("reference_queries")
         return reply.weight_kg if isinstance(reply, m.ReferenceWeight) else None
 
-    stream = SegmentStream.from_settings(settings.segment, ReferenceCache(ask))
+    stream = SegmentStream.from_settings(settings.segment, ReferenceCache(ask), learned_state=kept)
     expected_index: int | None = None
     last_t: int | None = None  # time of the newest sample fed
     tags_fed: set[tuple[int, str]] = set()
@@ -153,9 +190,25 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
             told = key
             log.info("segmenter learned: %s", describe_learned(got))
 
+    def keep_learned() -> None:
+        # what was learned survives a restart: written when it changed (at most once a
+        # crossing, a few kB), atomically
+        nonlocal kept
+        state = stream.learned_state()
+        if state_path is None or state is None or state == kept:
+            return
+        try:
+            write_learned_file(state_path, state)
+        except OSError as exc:
+            health.count("learned_state_unsaved")
+            log.warning("could not keep the learned state in %s: %s", state_path, exc)
+        else:
+            kept = state
+
     def emit(found: list[Crossing]) -> None:
         if found:
             tell_learned()
+            keep_learned()
         for c in found:
             crossings_pub.put(crossing_message(c, b.scale, crossings_pub.next_seq()))
             health.count("crossings_out")

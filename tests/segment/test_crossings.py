@@ -1,11 +1,21 @@
 """Behaviour of the streaming chapter-5 segmenter on synthetic passes with known truth."""
 
+import json
+import re
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from services.segment.crossings import Segmenter, SegmenterParams, Subsection, WholeCowCost
+from services.segment.crossings import (
+    LEARNED_STATE_VERSION,
+    Segmenter,
+    SegmenterParams,
+    Subsection,
+    WholeCowCost,
+    check_learned_state,
+)
 
 T0 = 1_700_000_000 * 10**9
 PLATFORM_M, SPACING_M, FRONT = 2.3, 1.4, 0.55
@@ -980,6 +990,70 @@ def test_what_was_learned_is_told_before_and_after_the_first_cows():
     text = describe_learned(after)
     assert "antenna reads after her step-on" in text
     assert f"{after['plateau_split_rel']:.1%} (halves)" in text
+
+
+def _learned_on_5012(front_share=0.6):
+    """A segmenter fed the 12 cows of development session 5012, and the session."""
+    from services.acquire.simulator import SimParams, make_herd, simulate_session
+
+    herd = make_herd(5, 54)[:12]
+    s = simulate_session(5012, n_cows=12, params=SimParams(front_share=front_share), herd=herd)
+    seg = Segmenter(SegmenterParams(rate_hz=s.rate_hz), dict(herd).get)
+    _feed(seg, s)
+    seg.flush()
+    return seg, s
+
+
+def test_what_was_learned_carries_over_to_a_new_segmenter():
+    # The state survives JSON (the segment service keeps it in a file) and gives a new
+    # segmenter the same view of the scale; only the newest read_phase_n entries are kept.
+    seg, _ = _learned_on_5012()
+    state = json.loads(json.dumps(seg.learned_state()))
+    assert state["version"] == LEARNED_STATE_VERSION
+    assert len(state["read_phases"]) == len(seg._phases) > 0 and state["lone_swing"]
+    fresh = Segmenter(SegmenterParams(rate_hz=100.0), lambda tag: None)
+    fresh.restore_learned(state)
+    assert fresh.learned() == seg.learned() and fresh.learned_state() == seg.learned_state()
+    few = Segmenter(SegmenterParams(rate_hz=100.0, read_phase_n=2), lambda tag: None)
+    few.restore_learned(state)
+    assert list(few._phases) == state["read_phases"][-2:]
+
+
+def test_a_segmenter_that_learned_the_herd_weighs_the_first_cow_a_new_one_refuses():
+    # Development session 1001 with 60 % of the weight on the front legs: its first cow
+    # (crowded, 0.36 m/s) comes before any lone pass of the session, so a new segmenter
+    # judges her halves by our herd's 5 % and refuses her. One that weighed session 5012 of
+    # the same herd knows how much it swings alone, as a segment service that restarted.
+    from services.acquire.simulator import SimParams, make_herd, simulate_session
+
+    geo = SimParams(front_share=0.6)
+    s, cold = _sim_crossings(1001, 1, 0, geo)
+    cow = s.cows[0]
+    (c,) = [c for c in cold if c.tag == cow.tag]
+    assert c.status == "unweighable" and "halves" in c.reason, c.reason
+    learned, _ = _learned_on_5012()
+    herd = make_herd(1, 54)[:6]
+    s = simulate_session(1001, n_cows=6, params=geo, herd=herd)
+    seg = Segmenter(SegmenterParams(rate_hz=s.rate_hz), dict(herd).get)
+    seg.restore_learned(learned.learned_state())
+    _assert_weighed_in_her_alone_stage(s, _feed(seg, s) + seg.flush(), cow)
+
+
+@pytest.mark.parametrize("state, what", [
+    ([], "JSON object"), ({"version": 2}, "version 2"),
+    ({"version": 1, "read_phases": [0.4, 2.0]}, "read_phases holds 2.0"),
+    ({"version": 1, "read_phases": [float("nan")]}, "read_phases holds nan"),
+    ({"version": 1, "read_phases": [True]}, "read_phases holds True"),
+    ({"version": 1, "read_phases": "0.4"}, "read_phases must be a list"),
+    ({"version": 1, "lone_swing": [[0.03]]}, "lone_swing holds"),
+    ({"version": 1, "lone_swing": [[0.03, -0.1]]}, "lone_swing holds"),
+    ({"version": 1, "lone_below_kg": {"DE01": -5}}, "lone_below_kg"),
+])
+def test_a_bad_learned_state_is_refused_with_what_is_wrong(state, what):
+    with pytest.raises(ValueError, match=re.escape(what)):
+        check_learned_state(state)
+    with pytest.raises(ValueError, match=re.escape(what)):
+        Segmenter(SegmenterParams(), lambda tag: None).restore_learned(state)
 
 
 @pytest.mark.parametrize("fields", [{"swing_learn_n": -1}, {"swing_learn_n": 2.5},
