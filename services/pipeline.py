@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -34,6 +35,9 @@ _CHUNK_SAMPLES = 30_000
 
 SAMPLE_COLUMNS = ("t", "force_kg")
 RFID_COLUMNS = ("t", "tag")
+#: What an RFID log writes when no tag is in range: nothing, a null, or a zero ID (thesis §4.1:
+#: "all other recorded values of ID were zero"; a 15-digit FDX-B number is never all zeros).
+_NO_TAG = re.compile(r"|null|none|nan|[+-]?0+(\.0*)?|[+-]?\.0+", re.IGNORECASE)
 #: Times an MCAP log time can hold: unsigned 64-bit ns, kept to int64 (years 1970 to 2262), s.
 MAX_TIME_S = (2**63 - 1) / 1e9
 
@@ -189,8 +193,8 @@ def read_rfid_csv(path: str | Path, report: ImportReport) -> list[tuple[int, str
         if problem:
             report.reject(f"tag time {problem}", f"{path.name} line {n}")
             continue
-        if not tag or tag in ("0", "null", "None"):
-            report.reject("empty tag", f"{path.name} line {n}")
+        if _NO_TAG.fullmatch(tag):
+            report.reject("empty tag (none, null or zero: no tag in range)", f"{path.name} line {n}")
             continue
         out.append((min(int(round(t * 1e9)), 2**63 - 1), tag))
     out.sort()

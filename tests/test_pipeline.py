@@ -187,11 +187,13 @@ def test_bad_rows_are_counted_not_fatal(tmp_path, capsys):
     s.write_text("t,force_kg\n1700000000.00,1\n1700000000.01,nan\nabc,1\n1700000000.005,3\n"
                  "1700000000.02,inf\n1700000000.03,4\n")
     r = tmp_path / "r.csv"
-    r.write_text("t,tag\n1700000000.01,982000001088420\n1700000000.02,\nx,982\n")
+    r.write_text("t,tag\n1700000000.01,982000001088420\n1700000000.02,\nx,982\n"
+                 "1700000000.03,000000000000000\n1700000000.04,0.0\n1700000000.05,NULL\n")
     out = tmp_path / "o.mcap"
     assert main(["import-csv", "--samples", str(s), "--rfid", str(r), "--out", str(out)]) == 0
     err = capsys.readouterr().err
-    assert "time goes backwards" in err and "unparsable row" in err and "empty tag" in err
+    assert "time goes backwards" in err and "unparsable row" in err
+    assert "rejected 4 row(s): empty tag (none, null or zero" in err  # an RFID log's "no tag"
     batches = [x.decode() for x in read_records(out) if x.schema == m.SampleBatch.SCHEMA]
     forces = [f for b in batches for f in b.force_kg]
     assert forces == [1.0, None, None, 4.0]

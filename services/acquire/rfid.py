@@ -19,7 +19,8 @@ Readers that dump the bits in transmission order (least significant first) print
 word; ``bit_order="auto"`` takes the order whose reserved bits are zero and country code valid.
 
 Impossible codes are rejected with a counted reason: country code > 999, national ID >
-274877906943 (38 bits), wrong digit count, unrecognised layout.
+274877906943 (38 bits), an all-zero code (what some readers print for "nothing read"), wrong digit
+count, unrecognised layout.
 """
 
 from __future__ import annotations
@@ -90,6 +91,8 @@ def _make(country: int, national: int, line: str, animal: bool | None = None) ->
         raise TagError("country_out_of_range", line)
     if national > MAX_NATIONAL_ID:
         raise TagError("national_id_out_of_range", line)
+    if country == 0 and national == 0:
+        raise TagError("zero_code", line)  # no transponder has it: the reader read nothing
     return TagRead(f"{country:03d}{national:012d}", country, national, animal, line)
 
 

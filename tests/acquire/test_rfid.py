@@ -77,6 +77,9 @@ def test_hex_country_out_of_range():
         ("hello", "unrecognised"),
         ("982 00000108842X", "unrecognised"),
         (b"\xff\xfe", "not_ascii"),
+        ("000000000000000", "zero_code"),  # a reader's "nothing read"
+        ("000 000000000000", "zero_code"),
+        ("0000000000000000", "zero_code"),  # the same, as a 64-bit hex word
     ],
 )
 def test_rejections(line, reason):
