@@ -134,26 +134,20 @@ def test_process_gives_the_same_output_on_json_and_protobuf_samples(tmp_path):
     assert a.read_text() and a.read_text() == b.read_text()
 
 
-def test_process_gives_exactly_the_crossings_of_the_live_segmenter_fed_batch_by_batch(tmp_path):
-    """``process`` feeds the segmenter large chunks; the live service feeds it one batch at a time."""
-    import dataclasses
+def _herd(path):
+    return {line.split(",")[0]: float(line.split(",")[1]) for line in path.read_text().splitlines()[1:]}
 
+
+def _fed_batch_by_batch(rec, herd, learned_state=None):
+    """The crossings of a recording through the core as the live service feeds it: batch by batch."""
     import numpy as np
 
-    from services.pipeline import process_file
     from services.segment.stream import SegmentStream
     from shared.config import Settings
     from shared.recording import raw_inputs
 
-    sim = _sim(tmp_path, seed=9, cows=8)
-    rec = tmp_path / "rec.mcap"
-    main(["import-csv", "--samples", str(sim / "samples.csv"), "--rfid", str(sim / "rfid.csv"),
-          "--out", str(rec)])
-    herd = {line.split(",")[0]: float(line.split(",")[1])
-            for line in (sim / "herd.csv").read_text().splitlines()[1:]}
-    offline = process_file(rec, Settings(), herd, None)
     s = Settings().segment
-    live = SegmentStream(s.min_alone_s, s.long_crossing_s, herd.get)
+    live = SegmentStream(s.min_alone_s, s.long_crossing_s, herd.get, learned_state=learned_state)
     found = []
     for msg in raw_inputs(rec):
         if isinstance(msg, m.SampleBatch):
@@ -161,7 +155,25 @@ def test_process_gives_exactly_the_crossings_of_the_live_segmenter_fed_batch_by_
                                   m.batch_rate_hz(msg))
         else:
             found += live.tag(msg.t_ns, msg.tag)
-    found += live.flush()
+    return found + live.flush(), live
+
+
+def test_process_gives_exactly_the_crossings_of_the_live_segmenter_fed_batch_by_batch(tmp_path):
+    """``process`` feeds the segmenter large chunks; the live service feeds it one batch at a time."""
+    import dataclasses
+
+    import numpy as np
+
+    from services.pipeline import process_file
+    from shared.config import Settings
+
+    sim = _sim(tmp_path, seed=9, cows=8)
+    rec = tmp_path / "rec.mcap"
+    main(["import-csv", "--samples", str(sim / "samples.csv"), "--rfid", str(sim / "rfid.csv"),
+          "--out", str(rec)])
+    herd = _herd(sim / "herd.csv")
+    offline = process_file(rec, Settings(), herd, None)
+    found, _ = _fed_batch_by_batch(rec, herd)
     assert len(found) >= 6 and sum(len(c.samples_kg) > 0 for c in found) >= 4
     assert len(offline) == len(found)
     for a, b in zip((r.crossing for r in offline), found, strict=True):
@@ -288,11 +300,7 @@ def _recording(tmp_path, seed, cows, *sim_args):
 def test_process_starts_from_what_a_segmenter_learned_and_keeps_what_it_learns(tmp_path, capsys):
     # --learned-to keeps the state at the end; --learned-from starts from such a file (or the
     # segment service's): the crossings are exactly those of the core started from it.
-    import numpy as np
-
-    from services.segment.stream import SegmentStream, read_learned_file
-    from shared.config import Settings
-    from shared.recording import raw_inputs
+    from services.segment.stream import read_learned_file
 
     fs = ["--set", "front_share=0.6"]
     first, herd1 = _recording(tmp_path, 5, 12, *fs)
@@ -317,18 +325,7 @@ def test_process_starts_from_what_a_segmenter_learned_and_keeps_what_it_learns(t
     assert warm == min(25, cold + len(state["read_phases"])) > cold
     after = read_learned_file(kept2)
 
-    herd = {line.split(",")[0]: float(line.split(",")[1])
-            for line in herd2.read_text().splitlines()[1:]}
-    s = Settings().segment
-    live = SegmentStream(s.min_alone_s, s.long_crossing_s, herd.get, learned_state=state)
-    found = []
-    for msg in raw_inputs(second):
-        if isinstance(msg, m.SampleBatch):
-            found += live.samples(np.asarray(msg.sample_t_ns, np.int64), np.asarray(msg.force_kg, float),
-                                  m.batch_rate_hz(msg))
-        else:
-            found += live.tag(msg.t_ns, msg.tag)
-    found += live.flush()
+    found, live = _fed_batch_by_batch(second, _herd(herd2), learned_state=state)
     printed = [json.loads(x) for x in out.read_text().splitlines()]
     assert len(found) == len(printed) >= 6
     assert [round(c.t_off_ns / 1e9, 6) for c in found] == [round(p["t"], 6) for p in printed]
