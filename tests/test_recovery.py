@@ -60,9 +60,6 @@ def test_kill_9_and_restart_every_crossing_gets_one_weight(tmp_path, hub_endpoin
     assert not lost, f"{len(lost)} of {len(expected)} crossings got no weight: {lost}\n{log[-3000:]}"
     assert not doubled, f"crossings weighed twice: {doubled}"
     assert not strange, f"weighings of no crossing of the session: {strange}"
-    if victim == "segment":  # numbered on from before the kill, not from 0 again
-        indices = [index for _, _, index, _, _ in rows]
-        assert len(set(indices)) == len(indices), f"a crossing index given twice: {indices}"
     # The same cow on the same crossing: the tags agree with the offline pipeline's.
     offline_tag = {int(p.crossing.t_off_ns): p.crossing.tag for p in offline}
     assert all(tag == offline_tag[t_ns] for tag, t_ns, _, _, _ in rows)

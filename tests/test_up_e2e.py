@@ -55,7 +55,6 @@ def test_up_weighs_every_simulated_cow_and_records_everything(tmp_path, hub_endp
         for kg in kgs:
             assert abs(kg / true_kg[tag] - 1) < 0.03, (tag, kg, true_kg[tag])
     assert len({r[3] for r in rows}) == len(rows), "a crossing was weighed twice"
-    assert kept["next_index"] == max(r[3] for r in rows) + 1  # a restart numbers on from there
 
     (rec,) = sorted((data / "recordings").glob("*.mcap"))
     samples_key = KEYS["samples"].expr("demo", "scale1")

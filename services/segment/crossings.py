@@ -669,10 +669,7 @@ def check_learned_state(state: object) -> dict[str, object]:
             isinstance(k, str) and isinstance(v, int | float) and not isinstance(v, bool)
             and math.isfinite(v) and v > 0 for k, v in below.items()):
         raise ValueError("learned state: lone_below_kg must map tags to weights > 0 kg")
-    nxt = state.get("next_index", 0)
-    if not (isinstance(nxt, int) and not isinstance(nxt, bool) and 0 <= nxt < 2**62):
-        raise ValueError(f"learned state: next_index must be a whole number >= 0, not {nxt!r}")
-    return {"version": LEARNED_STATE_VERSION, "next_index": nxt,
+    return {"version": LEARNED_STATE_VERSION,
             "read_phases": numbers("read_phases", 0.0, 1.5, 1),
             "lone_swing": numbers("lone_swing", 0.0, 1.0, 2),
             "lone_below_kg": {k: float(v) for k, v in below.items()}}
@@ -1660,11 +1657,9 @@ class Segmenter:
         The antenna's read phases (:meth:`read_phase`), the alone stages' swings
         (:meth:`plateau_tolerances`) and the cows whose last lone pass weighed far below
         their reference (see ``_unmatched_lone``): without them a restarted segmenter weighs
-        as on a new scale until it has seen enough cows again. And ``next_index``, the index
-        the next crossing gets, so that a restart does not number crossings from 0 again.
+        as on a new scale until it has seen enough cows again.
         """
-        return {"version": LEARNED_STATE_VERSION, "next_index": self._published,
-                "read_phases": list(self._phases),
+        return {"version": LEARNED_STATE_VERSION, "read_phases": list(self._phases),
                 "lone_swing": [list(x) for x in self._lone_swing],
                 "lone_below_kg": dict(self._lone_below_kg)}
 
@@ -1680,7 +1675,6 @@ class Segmenter:
         if self.params.swing_learn_n > 0:
             self._lone_swing.extend(tuple(x) for x in got["lone_swing"])  # type: ignore[union-attr]
         self._lone_below_kg = dict(got["lone_below_kg"])  # type: ignore[arg-type]
-        self._published = int(got["next_index"])  # type: ignore[call-overload]
 
     def read_phase(self) -> float | None:
         """Where the antenna reads, learned: the median phase of the read between step-on and hind-on.

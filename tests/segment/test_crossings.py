@@ -1014,10 +1014,6 @@ def test_what_was_learned_carries_over_to_a_new_segmenter():
     fresh = Segmenter(SegmenterParams(rate_hz=100.0), lambda tag: None)
     fresh.restore_learned(state)
     assert fresh.learned() == seg.learned() and fresh.learned_state() == seg.learned_state()
-    # and numbers its crossings on from the last one's
-    _, s = _learned_on_5012()
-    (first, *_) = _feed(fresh, s) + fresh.flush()
-    assert first.index == state["next_index"] > 0
     few = Segmenter(SegmenterParams(rate_hz=100.0, read_phase_n=2), lambda tag: None)
     few.restore_learned(state)
     assert list(few._phases) == state["read_phases"][-2:]
@@ -1052,8 +1048,6 @@ def test_a_segmenter_that_learned_the_herd_weighs_the_first_cow_a_new_one_refuse
     ({"version": 1, "lone_swing": [[0.03]]}, "lone_swing holds"),
     ({"version": 1, "lone_swing": [[0.03, -0.1]]}, "lone_swing holds"),
     ({"version": 1, "lone_below_kg": {"DE01": -5}}, "lone_below_kg"),
-    ({"version": 1, "next_index": -1}, "next_index"),
-    ({"version": 1, "next_index": 2.5}, "next_index"),
 ])
 def test_a_bad_learned_state_is_refused_with_what_is_wrong(state, what):
     with pytest.raises(ValueError, match=re.escape(what)):
