@@ -649,6 +649,9 @@ def check_learned_state(state: object) -> dict[str, object]:
         raise ValueError(f"learned state version {version!r}, this walkweigh reads "
                          f"{LEARNED_STATE_VERSION}")
 
+    def number(v: object) -> bool:
+        return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
     def numbers(name: str, lo: float, hi: float, per_item: int) -> list:
         raw = state.get(name, [])
         if not isinstance(raw, list):
@@ -657,8 +660,7 @@ def check_learned_state(state: object) -> dict[str, object]:
         for item in raw:
             vals = item if per_item > 1 else [item]
             if (not isinstance(vals, list | tuple) or len(vals) != per_item
-                    or not all(isinstance(v, int | float) and not isinstance(v, bool)
-                               and math.isfinite(v) and lo <= v <= hi for v in vals)):
+                    or not all(number(v) and lo <= v <= hi for v in vals)):
                 raise ValueError(f"learned state: {name} holds {item!r}, not "
                                  f"{per_item} number(s) in [{lo:g}, {hi:g}]")
             out.append([float(v) for v in vals] if per_item > 1 else float(vals[0]))
@@ -666,8 +668,7 @@ def check_learned_state(state: object) -> dict[str, object]:
 
     below = state.get("lone_below_kg", {})
     if not isinstance(below, dict) or not all(
-            isinstance(k, str) and isinstance(v, int | float) and not isinstance(v, bool)
-            and math.isfinite(v) and v > 0 for k, v in below.items()):
+            isinstance(k, str) and number(v) and v > 0 for k, v in below.items()):
         raise ValueError("learned state: lone_below_kg must map tags to weights > 0 kg")
     return {"version": LEARNED_STATE_VERSION,
             "read_phases": numbers("read_phases", 0.0, 1.5, 1),
