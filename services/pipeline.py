@@ -328,7 +328,8 @@ def process_events(events: Iterable[RawEvent], settings: Settings,
         Filled, once the stream ends, with the segmenter's counts of rejected input:
         ``samples_not_finite`` (NaN/inf samples), ``samples_bridged`` (samples filled in
         holes up to ``max_bridge_s``), ``gaps`` (longer holes, time steps backwards),
-        ``stray_tags`` and ``late_tags``.
+        ``stray_tags`` and ``late_tags``; and ``unread_cows`` (cows whose read was missed,
+        weighed without a tag in a read cow's section).
     learned : dict, optional
         Filled, once the stream ends, with what the segmenter learned of the scale and the
         herd (:meth:`Segmenter.learned`; left empty if no sample came).
@@ -398,7 +399,7 @@ def segmenter_counts(stream: SegmentStream) -> dict[str, int]:
     seg = stream.segmenter
     if seg is None:
         return dict.fromkeys(("samples_not_finite", "samples_bridged", "gaps", "stray_tags",
-                              "late_tags"), 0)
+                              "late_tags", "unread_cows"), 0)
     return seg.counts()
 
 

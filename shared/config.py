@@ -169,6 +169,10 @@ class SegmentSettings:
         The segment service keeps what it learned of the scale (where the antenna reads, how
         a lone cow's load swings) in ``<store.data_dir>/segmenter-<farm>-<scale>.json`` and
         starts from it after a restart.
+    weigh_unread : bool
+        A cow whose tag read was missed, seen in the load inside a read cow's section (she
+        led that cow onto the platform, or followed her off it), is weighed as a crossing of
+        her own with no tag.
     """
 
     min_alone_s: float = 1.0
@@ -178,6 +182,7 @@ class SegmentSettings:
     crowd_tol_rel: float = 0.08
     max_bridge_s: float = 0.1
     keep_learned: bool = True
+    weigh_unread: bool = True
 
     def __post_init__(self) -> None:
         for name in ("weight_tol_rel", "crowd_tol_rel"):

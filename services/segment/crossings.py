@@ -103,6 +103,17 @@ like the cow:
   §4.1) the next cow's read marks her step-on: a rise well before that read is this cow's own
   hind-on, and when no rise shows the step-on, this cow's stretch ends
   ``read_step_on_margin_s`` before the read;
+- a cow whose read was missed is weighed without a tag (``weigh_unread``) when the load
+  shows her inside the section of a read cow with a reference: an *unread follower* (the
+  read cow's section runs to the empty platform) whose "2" is the last full-weight plateau,
+  followed only by her hind pair, after a stage that weighs like the read cow and a stage
+  of two cows' legs or of one pair between; an *unread leader* (the read cow's section is
+  the episode's first) whose "2" comes on from the empty platform with her front pair and
+  ends before the read cow's read (the read cow is not alone before it). Her stretch is
+  the crowd's ``min_alone_s`` at the end that a transient makes sure (the follower's
+  front-off, the leader's hind-on); its halves must weigh alike. The read cow's own choice
+  is unchanged, except that after an unread leader her step-on-to-read time runs from the
+  end of the leader's "2", not from the episode start, and her read's phase is not learned;
 - how much a lone cow's load swings is learned from the lone passes and episode leaders
   (``plateau_tolerances``): a herd or scale whose cows swing more alone than the one-plateau
   checks were set for (``lone_split_ref``, ``lone_flat_ref``) gets their tolerances scaled
@@ -281,6 +292,9 @@ class SegmenterParams:
     search : str
         Where the transients are: ``"dft"`` (thesis Fig. 5.4, ``|X(1)|`` of a sliding DFT)
         or ``"meanshift"`` (two-window mean-shift change-point scan); the cost is the same.
+    weigh_unread : bool
+        Publish a cow whose read was missed, found in a read cow's section (an unread leader
+        or follower, see the module notes), as a crossing of her own with no tag.
     """
 
     rate_hz: float = 100.0
@@ -323,6 +337,7 @@ class SegmenterParams:
     lone_flat_ref: float = 0.062
     swing_scale_min: float = 1.2
     swing_scale_max: float = 2.0
+    weigh_unread: bool = True
 
     def __post_init__(self) -> None:
         def positive(name: str) -> None:
@@ -351,6 +366,8 @@ class SegmenterParams:
                 and 1 <= self.swing_scale_min <= self.swing_scale_max < math.inf):
             raise ValueError("swing_scale_min and swing_scale_max must satisfy 1 <= min <= max "
                              f"(finite), got {self.swing_scale_min!r} and {self.swing_scale_max!r}")
+        if not isinstance(self.weigh_unread, bool):
+            raise ValueError(f"weigh_unread must be True or False, got {self.weigh_unread!r}")
         if not (isinstance(self.read_near_step_on, (int, float))
                 and math.isfinite(self.read_near_step_on)):
             raise ValueError(f"read_near_step_on must be a finite number, got "
@@ -580,6 +597,7 @@ class _Episode:
     sec_read: int | None = None  # index of the section cow's own (first) tag read
     prev_read: int | None = None  # the previous section's cow's read in this episode, if any
     sec_alone_seen: bool = False  # the closed section had a plateau that weighs like its cow
+    sec_step_on: int | None = None  # her step-on when an unread cow led her onto the platform
 
 
 @dataclass
@@ -681,6 +699,16 @@ def _two_cows(mine: list[Subsection], level: float | None) -> bool:
     return level is not None and bool(mine) and max(x.mean_kg for x in mine) > 1.3 * level
 
 
+#: A one-pair stage ("1") weighs less than this fraction of the cow (a pair carries about half).
+_ONE_PAIR_MAX = 0.75
+#: A stage of two cows' legs, one cow whole, weighs more than this times the heavier of them.
+_TWO_COWS_MIN = 1.25
+#: One pair of a cow's legs carries this share of her (front 0.5-0.6, hind the rest).
+_PAIR_SHARE = (0.3, 0.7)
+#: Another cow of the herd weighs at least this fraction of her and at most its inverse.
+_HERD_SPAN = 0.6
+
+
 class Segmenter:
     """Streaming chapter-5 segmenter: samples and tag reads in, crossings out.
 
@@ -759,6 +787,7 @@ class Segmenter:
         self._tags: list[tuple[int, str]] = []  # pending reads, sorted by time
         self._flushed = False
         self._published = 0
+        self.n_unread = 0
         self._trace_next = 0
         self._trace: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._trace_len = 0
@@ -849,7 +878,7 @@ class Segmenter:
         """Counts of rejected and repaired input, by their health-counter names."""
         return {"samples_not_finite": self.n_nonfinite, "samples_bridged": self.n_bridged,
                 "gaps": self.n_gaps, "stray_tags": self.n_stray_tags,
-                "late_tags": self.n_late_tags}
+                "late_tags": self.n_late_tags, "unread_cows": self.n_unread}
 
     def drain_trace(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return (and forget) the detector trace computed since the last call.
@@ -1215,8 +1244,8 @@ class Segmenter:
                 b, t_b, tag = ep.boundaries[0]
                 if self._flushed or (det_front >= b + self._pad
                                      and (ep.end is not None or occ_front >= b + self._pad)):
-                    c, ep.sec_cut = self._close(ep, b, "tag")
-                    out.append(c)
+                    cs, ep.sec_cut = self._close(ep, b, "tag")
+                    out += cs
                     ep.boundaries.pop(0)
                     ep.sec_start, ep.sec_t_ns, ep.sec_left = b, t_b, "tag"
                     # the read-to-read gap shows the crowd's spacing only behind a cow that
@@ -1228,7 +1257,7 @@ class Segmenter:
             elif ep.end is not None:
                 if self._flushed or (horizon >= self._time(ep.end) and det_front >= ep.end
                                      + self._pad):
-                    out.append(self._close(ep, ep.end, ep.right or "empty")[0])
+                    out += self._close(ep, ep.end, ep.right or "empty")[0]
                     self._episodes.pop(0)
                     progressed = True
             if not progressed and not ep.boundaries and (ep.end is None or not self._flushed):
@@ -1236,8 +1265,8 @@ class Segmenter:
                 b = self._index_at(t_to)
                 if (horizon >= t_to and (ep.end is None or b < ep.end) and b < self._n
                         and det_front >= b + self._pad and occ_front >= b + self._pad):
-                    c, ep.sec_cut = self._close(ep, b, "timeout")
-                    out.append(c)
+                    cs, ep.sec_cut = self._close(ep, b, "timeout")
+                    out += cs
                     ep.sec_start, ep.sec_t_ns, ep.sec_left = b, self._time(b), "timeout"
                     ep.prev_read = ep.sec_read = None
                     progressed = True
@@ -1486,15 +1515,24 @@ class Segmenter:
         return (chosen, f"{d[1]}; a lone pass {kg / ref - 1:+.0%} from her reference {ref:.0f} kg, "
                 f"{why}: {d2[1]}", *d2[2:])
 
-    def _close(self, ep: _Episode, b: int, right_kind: str) -> tuple[Crossing, int]:
+    def _close(self, ep: _Episode, b: int, right_kind: str) -> tuple[list[Crossing], int]:
+        """The section's crossing, with those of unread cows found in it, in time order."""
         a = ep.sec_start
         ref = self.reference_weight(ep.sec_tag) if ep.sec_tag is not None else None
         if ref is not None and not (math.isfinite(ref) and ref > 0):
             ref = None
-        self._learn_read_phase(ep, b, ref)  # her own read counts for her own section too
         # her own (first) read: she is not alone with four legs before it
         read_at = ep.sec_read if ep.sec_tag is not None else None
+        leader = None
+        if (self.params.weigh_unread and ref is not None and read_at is not None
+                and ep.sec_cut == ep.start and ep.left == "empty"):
+            leader = self._unread_leader(ep, ref, read_at, b, right_kind)
+        # after an unread leader she stepped on where the leader's "2" ended
+        ep.sec_step_on = leader[1] if leader is not None else None
+        if leader is None:  # (the load came on with the leader: her own phase is not known)
+            self._learn_read_phase(ep, b, ref)  # her own read counts for her own section too
         d = self._decide(ep, b, right_kind, ref, read_at, merge=True)
+        first_mine, first_ref = d[2], ref
         chosen, reason = d[0], d[1]
         if (chosen is None and ref is not None and self.params.merge_rel > 0
                 and reason.startswith("no subsection")):
@@ -1530,7 +1568,12 @@ class Segmenter:
         elif d[0] is not None and ep.sec_tag is not None:
             self._lone_below_kg.pop(ep.sec_tag, None)  # weighed as she weighs: no loss to confirm
         chosen, reason, mine, crowded, b_cut, plateau_s, peaks = d
-        if chosen is not None and ref is not None and ep.left == "empty":
+        follower = None
+        if (self.params.weigh_unread and first_ref is not None and read_at is not None
+                and right_kind == "empty"):
+            follower = self._unread_follower(ep, first_mine, first_ref, chosen, read_at)
+        if (chosen is not None and ref is not None and ep.left == "empty" and leader is None
+                and follower is None):
             # after her own choice: it judges the next passes
             if not crowded and right_kind == "empty" and not _two_cows(mine, ref):
                 self._learn_swing(ep, chosen)  # a lone pass
@@ -1547,11 +1590,21 @@ class Segmenter:
         level = ref if ref is not None else (chosen.mean_kg if chosen is not None else None)
         if level is None and mine:
             level = max(s.mean_kg for s in mine)
-        if _two_cows(mine, level):
+        if _two_cows(mine, level) or leader is not None or follower is not None:
             crowded = True
         stages = self._label(mine, level, chosen, crowded)
         t_on = ep.sec_t_ns if ep.sec_left != "empty" else self._time(a)
         t_off = self._time(b) if right_kind != "flush" else self._time(b - 1) + self._period_ns
+        out = []
+        if leader is not None:
+            reason += "; an unread cow stood alone before her read: weighed without a tag"
+            out.append(self._unread_crossing(
+                ep, leader[0], self._time(a), self._time(leader[1]),
+                f"a cow whose read was missed led {ep.sec_tag} onto the platform: her \"2\" came "
+                "on from the empty platform with her front pair and ended before that cow's "
+                "read; the min_alone_s from her hind-on kept"))
+        if follower is not None:
+            reason += "; an unread cow followed her: weighed without a tag"
         if chosen is None:
             s = e = a
             status = "unweighable"
@@ -1571,7 +1624,154 @@ class Segmenter:
             stages=stages, crowded=bool(crowded), status=status, reason=reason,
             samples_kg=samples, rate_hz=float(self.params.rate_hz))
         self._published += 1
-        return c, b_cut
+        out.append(c)
+        if follower is not None:
+            out.append(self._unread_crossing(
+                ep, follower[0], self._time(follower[1]), t_off,
+                f"a cow whose read was missed followed {ep.sec_tag}: after a stage that weighs "
+                "like that cow and one of two cows' legs or of one pair, her \"2\" is the last "
+                "full-weight plateau, followed by her hind pair only; the min_alone_s before "
+                "her front pair left kept"))
+        return out, b_cut
+
+    def _unread_crossing(self, ep: _Episode, sub: Subsection, t_on: int, t_off: int,
+                         reason: str) -> Crossing:
+        """The crossing, with no tag, of a cow whose read was missed (``sub``'s core)."""
+        s, e = sub.core_start, sub.core_end
+        samples = np.array(self._raw[s - self._base : e - self._base], dtype=np.float64)
+        c = Crossing(
+            index=self._published, tag=None, tag_source="none", t_on_ns=int(t_on),
+            t_off_ns=int(t_off), start=int(s), end=int(e), t_start_ns=int(self._time(s)),
+            t_end_ns=int(self._time(e - 1) + self._period_ns), stages=("2",), crowded=True,
+            status="ok", reason="no tag read: " + reason, samples_kg=samples - ep.zero_kg,
+            rate_hz=float(self.params.rate_hz))
+        self._published += 1
+        self.n_unread += 1
+        return c
+
+    def _halves_agree(self, ep: _Episode, sub: Subsection) -> bool:
+        """True if the two halves of ``sub``'s core weigh within the split tolerance of it."""
+        f = np.array(self._f[sub.core_start - self._base : sub.core_end - self._base]) - ep.zero_kg
+        half = f.size // 2
+        h0, h1 = f[:half], f[f.size - half:]
+        h0, h1 = h0[np.isfinite(h0)], h1[np.isfinite(h1)]
+        split = self.plateau_tolerances(f.size)[0]
+        return bool(h0.size and h1.size and abs(h0.mean() - h1.mean()) <= split * abs(sub.mean_kg))
+
+    def _unread_follower(self, ep: _Episode, mine: list[Subsection], ref: float,
+                         chosen: Subsection | None, read_at: int) -> tuple[Subsection, int] | None:
+        """A cow whose read was missed, who followed the section's cow onto the platform.
+
+        ``mine``: the section's subsections (it runs to the empty platform), ``ref`` the read
+        cow's reference, ``chosen`` her published stretch or ``None``. A cow leaving alone
+        walks "2" - "1" - empty (§5.2); one followed by another cow shows, after a stage that
+        weighs like her, a stage of two cows' legs ("2+1", "1+2": more than
+        ``_TWO_COWS_MIN`` times the heavier) or of one pair ("1": less than
+        ``_ONE_PAIR_MAX`` of the lighter), and then the follower's "2": the heaviest
+        acceptable plateau after which every stage of at least ``min_alone_s / 2`` weighs
+        less than ``_ONE_PAIR_MAX`` of it, the first of them her hind pair (``_PAIR_SHARE``
+        of her), and she weighs like a cow of the herd (``_HERD_SPAN``). It must not be
+        where the read cow was weighed; when the read cow was not weighed and the follower
+        weighs like her, it could be her own "2" after the previous cow's overlap ("1+1",
+        which weighs like her, "1" of her front pair, "2"), unless she was the first on the
+        platform (before her read only her front pair was on).
+
+        Returns the follower's stretch, the crowd's ``min_alone_s`` before her front pair
+        left (the transient that is sure), and the index where the stage like the read cow
+        ended; ``None`` when the load does not show her so.
+        """
+        p = self.params
+        half = self.cost.min_len // 2
+        ok = [n for n, s in enumerate(mine) if self.cost.judge(s, None)[0]
+              and s.mean_kg > p.empty_threshold_kg]
+        tails = [n for n in ok if all(math.isfinite(s.mean_kg)
+                                      and s.mean_kg < _ONE_PAIR_MAX * mine[n].mean_kg
+                                      for s in mine[n + 1:] if s.end - s.start >= half)]
+        if not tails:
+            return None
+        n = max(tails, key=lambda k: mine[k].mean_kg)
+        c = mine[n]
+        if not _HERD_SPAN * ref <= c.mean_kg <= ref / _HERD_SPAN:
+            return None
+        hind = next((s for s in mine[n + 1:] if s.end - s.start >= half), None)
+        if hind is None or not (_PAIR_SHARE[0] * c.mean_kg <= hind.mean_kg
+                                <= _PAIR_SHARE[1] * c.mean_kg):
+            return None
+        ended = None  # the end of the last stage like the read cow with a change of cow after it
+        for i, f in enumerate(mine[:n]):
+            if not (abs(f.mean_kg - ref) <= p.weight_tol_rel * ref
+                    and f.core_end - f.core_start >= half):
+                continue
+            lo = _ONE_PAIR_MAX * min(f.mean_kg, c.mean_kg)
+            hi = _TWO_COWS_MIN * max(f.mean_kg, c.mean_kg)
+            if any(s.mean_kg < lo or s.mean_kg > hi for s in mine[i + 1:n] if math.isfinite(s.mean_kg)):
+                ended = f.end
+        if ended is None or (chosen is not None and chosen.core_end > c.start):
+            return None
+        first_on = ep.sec_cut == ep.start and ep.left == "empty" and all(
+            s.mean_kg < _ONE_PAIR_MAX * ref for s in mine if s.start < read_at and math.isfinite(s.mean_kg))
+        if chosen is None and not first_on and abs(c.mean_kg - ref) <= p.weight_tol_rel * ref:
+            return None
+        first = c.core_end - max(1, self.cost.min_len - 2 * self._guard)
+        kept = self._clip_core(ep, c, first)
+        return (kept, ended) if self._halves_agree(ep, kept) else None
+
+    def _unread_leader(self, ep: _Episode, ref: float, read_at: int, b: int,
+                       right_kind: str) -> tuple[Subsection, int] | None:
+        """A cow whose read was missed, who led the section's cow onto the empty platform.
+
+        The section is the episode's first, so it starts where the load came on. A cow
+        comes on with her front pair, then her hind pair (§5.2: "1" - "2"): her "2" is the
+        first acceptable plateau not followed by a rise of a pair of legs (more than
+        ``_TWO_COWS_MIN`` times it), with only lighter stages before it (under
+        ``_ONE_PAIR_MAX`` of it), the longest of them her front pair (``_PAIR_SHARE``), and
+        she weighs like a cow of the herd (``_HERD_SPAN``). Her hind-on is sure, her end is
+        not (her front pair can leave as the read cow's comes on, with no transient): the
+        ``min_alone_s - 2 * edge_guard_s`` from where the load reaches the level of her
+        first ``min_alone_s`` is kept, its halves must weigh alike, and it must end before
+        the read cow's read (she is not alone before it, so it is not her "2").
+
+        Returns that stretch and the end of the leader's "2" (at most the read), where the
+        read cow stepped on at the earliest; ``None`` when the load does not show her so.
+        """
+        p = self.params
+        half = self.cost.min_len // 2
+        subs, _, _ = self._subsections(ep, ep.start, b, ep.left,
+                                       "empty" if right_kind == "empty" else "clip", [])
+
+        def rises(k: int) -> bool:
+            nxt = next((t for t in subs[k + 1:] if t.end - t.start >= half), None)
+            return nxt is not None and nxt.mean_kg >= _TWO_COWS_MIN * subs[k].mean_kg
+
+        n = next((k for k, s in enumerate(subs) if self.cost.judge(s, None)[0]
+                  and s.mean_kg > p.empty_threshold_kg and not rises(k)), None)
+        if not n:  # none, or the first: she did not come on with her front pair
+            return None
+        c = subs[n]
+        front = max(subs[:n], key=lambda s: s.end - s.start)
+        if not (all(math.isfinite(s.mean_kg) and s.mean_kg < _ONE_PAIR_MAX * c.mean_kg
+                    for s in subs[:n])
+                and _PAIR_SHARE[0] * c.mean_kg <= front.mean_kg <= _PAIR_SHARE[1] * c.mean_kg
+                and _HERD_SPAN * ref <= c.mean_kg <= ref / _HERD_SPAN):
+            return None
+        # the core of a stretch merged with a later stage that weighs alike sits at that
+        # stage's level: start where the load reaches the level of her first min_alone_s
+        f0 = c.start + self._guard
+        f = np.array(self._f[f0 - self._base : c.end - self._base]) - ep.zero_kg
+        w = f[: self.cost.min_len]
+        w = w[np.isfinite(w)]
+        if not w.size:
+            return None
+        med = float(np.median(w))
+        at = np.flatnonzero(np.abs(f - med) <= p.plateau_tol_rel * abs(med))
+        if not at.size:
+            return None
+        first = f0 + int(at[0]) + (self._guard if at[0] > 0 else 0)
+        last = first + max(1, self.cost.min_len - 2 * self._guard)
+        if last > c.core_end or last + self._guard > read_at:
+            return None
+        kept = self._recore(ep, replace(c, core_start=first, core_end=last))
+        return (kept, min(c.end, read_at)) if self._halves_agree(ep, kept) else None
 
     def plateau_tolerances(self, n: int | None = None) -> tuple[float, float]:
         """The one-plateau checks' tolerances, scaled by the learned swing of a lone cow.
@@ -1799,13 +1999,14 @@ class Segmenter:
                               f"{gap / p.rate_hz:.2f} s from the previous cow's read to hers, where "
                               "the next cow's read was due: that cow's read was missed and this "
                               "stretch is hers, not weighed")
-        if right_kind == "tag" and own is not None and own > ep.sec_cut:
+        step_on = ep.sec_cut if ep.sec_step_on is None else max(ep.sec_cut, ep.sec_step_on)
+        if right_kind == "tag" and own is not None and own > step_on:
             rel = p.next_read_margin_rel if step_on_seen else p.unseen_step_on_margin_rel
-            margin = int(rel * (own - ep.sec_cut))
+            margin = int(rel * (own - step_on))
             if e > b - margin:
                 return None, (reason + f"; but it ends {(b - e) / p.rate_hz:.2f} s before the "
                               f"next cow's read, less than {rel:g} x her own "
-                              f"step-on-to-read time ({(own - ep.sec_cut) / p.rate_hz:.2f} s): "
+                              f"step-on-to-read time ({(own - step_on) / p.rate_hz:.2f} s): "
                               "the next cow may be on, not weighed")
         f = np.array(self._f[s - self._base : e - self._base]) - ep.zero_kg
         half = f.size // 2

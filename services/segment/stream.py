@@ -31,6 +31,8 @@ class SegmentStream:
         Keep the detector trace (the live service publishes it; ``process`` does not).
     weight_tol_rel, crowd_tol_rel, max_bridge_s : float
         See :class:`SegmenterParams` (``[segment]`` settings).
+    weigh_unread : bool
+        See :class:`SegmenterParams` (``[segment]`` setting).
     learned_state : dict, optional
         What a segmenter learned before (:meth:`Segmenter.learned_state`), to start from;
         checked here (``ValueError``), so a bad file is told before any sample.
@@ -41,11 +43,12 @@ class SegmentStream:
                  weight_tol_rel: float = SegmenterParams.weight_tol_rel,
                  crowd_tol_rel: float = SegmenterParams.crowd_tol_rel,
                  max_bridge_s: float = SegmenterParams.max_bridge_s,
-                 learned_state: object | None = None) -> None:
+                 learned_state: object | None = None,
+                 weigh_unread: bool = SegmenterParams.weigh_unread) -> None:
         self._min_alone_s = min_alone_s
         self._long_crossing_s = long_crossing_s
         self._core_settings = {"weight_tol_rel": weight_tol_rel, "crowd_tol_rel": crowd_tol_rel,
-                               "max_bridge_s": max_bridge_s}
+                               "max_bridge_s": max_bridge_s, "weigh_unread": weigh_unread}
         self._reference = reference_weight
         self._trace = trace
         self.segmenter: Segmenter | None = None
@@ -58,7 +61,8 @@ class SegmentStream:
         """The stream the ``[segment]`` settings describe."""
         return cls(seg.min_alone_s, seg.long_crossing_s, reference_weight, trace,
                    weight_tol_rel=seg.weight_tol_rel, crowd_tol_rel=seg.crowd_tol_rel,
-                   max_bridge_s=seg.max_bridge_s, learned_state=learned_state)
+                   max_bridge_s=seg.max_bridge_s, learned_state=learned_state,
+                   weigh_unread=seg.weigh_unread)
 
     def learned_state(self) -> dict[str, object] | None:
         """The segmenter's :meth:`Segmenter.learned_state`.

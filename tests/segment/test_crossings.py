@@ -703,14 +703,19 @@ def test_slow_cow_gradual_step_off_is_found_by_the_slow_search(seed, tag):
 def test_missed_read_of_the_next_cow_does_not_give_her_plateau_to_the_first():
     # "2" - "1" - "1+1" - "1" - "2" under A's one read (B's tag was not read): B's "2"
     # is the rightmost plateau within 10 % of A's reference; it used to be published as
-    # A's weight (633 kg for a 600 kg cow). A lone cow has one "2": not weighed.
+    # A's weight (633 kg for a 600 kg cow). A lone cow has one "2": A is not weighed, and B,
+    # who followed A onto an empty platform, is weighed without a tag (weigh_unread).
     sc = Scene(24, seed=34)
     sc.walk("A", 600.0, 2.0, 0.45)
     sc.walk("B", 660.0, 2.0 + (PLATFORM_M + 0.3) / 0.45, 0.45, read=False)
     out, _ = run(sc)
-    assert [c.tag for c in out] == ["A"]
+    assert [c.tag for c in out] == ["A", None]
     assert out[0].status == "unweighable" and "two full-weight plateaus" in out[0].reason
     assert out[0].samples_kg.size == 0
+    assert out[1].status == "ok" and inside(out[1], sc.alone(1)), out[1].reason
+    assert abs(out[1].samples_kg.mean() - 660.0) < 0.01 * 660.0
+    out, _ = run(sc, params=SegmenterParams(rate_hz=sc.rate, weigh_unread=False))
+    assert [c.tag for c in out] == ["A"]
     # with both reads, each cow gets her own plateau
     sc = Scene(24, seed=34)
     sc.walk("A", 600.0, 2.0, 0.45)

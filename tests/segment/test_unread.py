@@ -1,0 +1,136 @@
+"""A cow whose tag read was missed, found in a read cow's section, is weighed without a tag.
+
+The sessions are development sessions of the simulator (seeds < 1000), segmented with the true
+weights as references. Each test checks the truth (whose read was missed, where she stood
+alone) before the crossings, so a simulator change shows as a broken premise, not as a pass.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from services.acquire.simulator import SimParams
+from services.segment.crossings import SegmenterParams
+from services.segment.stream import SegmentStream
+from shared.config import SegmentSettings
+from tests.segment.test_crossings import _sim_crossings
+
+
+def _in_alone(c, s, cow) -> bool:
+    a, b = (c.t_start_ns - s.t0_ns) / 1e9, (c.t_end_ns - s.t0_ns) / 1e9
+    return any(x - 0.01 <= a and b <= y + 0.01 for x, y in cow.alone_full_s)
+
+
+def _untagged(out):
+    return [c for c in out if c.tag is None and c.status != "unweighable"]
+
+
+def _same(c, d) -> bool:
+    """The same crossing, up to its index (an untagged one before it shifts the numbers)."""
+    return (c.tag, c.status, c.start, c.end, c.t_on_ns, c.t_off_ns, c.reason.split("; an unread")[0]) == (
+        d.tag, d.status, d.start, d.end, d.t_on_ns, d.t_off_ns, d.reason.split("; an unread")[0])
+
+
+@pytest.mark.parametrize(("session", "herd_seed", "group", "unread", "read"), [
+    # cow 5's read is missed; she follows cow 4 (read) off the platform: "2" of cow 4, her
+    # hind pair, cow 5's front pair, cow 5's "2", her hind pair, empty
+    (1062, 1, 6, 5, 4),
+    # cow 5 follows cow 4 closely ("1+1" of both weighs like cow 4, then "1+2" of two cows);
+    # cow 4 led the episode and is refused, as both plateaus weigh alike
+    (6071, 6, 7, 5, 4),
+])
+def test_an_unread_follower_is_weighed_without_a_tag_in_her_alone_stage(session, herd_seed, group,
+                                                                        unread, read):
+    s, out = _sim_crossings(session, herd_seed, group)
+    u, t = s.cows[unread], s.cows[read]
+    assert not u.tag_read_times_s and t.tag_read_times_s and u.t_on_s < t.t_off_s  # the situation
+    assert max(b - a for a, b in u.alone_full_s) >= 1.0  # she stood alone long enough
+    mine = [c for c in _untagged(out) if _in_alone(c, s, u)]
+    assert len(mine) == 1, [(c.tag, c.status, c.reason[:80]) for c in out]
+    c = mine[0]
+    assert c.tag_source == "none" and c.crowded and c.reason.startswith("no tag read: ")
+    assert f"followed {t.tag}" in c.reason
+    assert abs(c.samples_kg.mean() / u.weight_kg - 1) < 0.01
+    host = next(x for x in out if x.tag == t.tag)
+    assert host.crowded and "an unread cow followed her" in host.reason
+    assert host.index + 1 == c.index and c.t_on_ns > host.t_on_ns  # published right after hers
+    # nothing else changes: without the rule, the read cow's crossing is the same one
+    _, off = _sim_crossings(session, herd_seed, group, weigh_unread=False)
+    assert not [x for x in _untagged(off) if _in_alone(x, s, u)]
+    assert _same(next(x for x in off if x.tag == t.tag), host)
+
+
+@pytest.mark.parametrize(("session", "herd_seed", "group", "unread", "read"), [
+    # cow 0 leads the episode unread; cow 1's read is the episode's first: their section
+    # starts where cow 0 stepped on, and cow 0's "2" and cow 1's "1+1" weigh alike (672 / 678 kg)
+    (2080, 2, 8, 0, 1),
+    # cow 3 (703 kg) leads cow 4 (768 kg) unread, at a slow walk
+    (3042, 3, 4, 3, 4),
+])
+def test_an_unread_leader_is_weighed_without_a_tag_in_her_alone_stage(session, herd_seed, group,
+                                                                      unread, read):
+    s, out = _sim_crossings(session, herd_seed, group)
+    u, t = s.cows[unread], s.cows[read]
+    assert not u.tag_read_times_s and t.tag_read_times_s and t.t_on_s < u.t_off_s  # the situation
+    assert max(b - a for a, b in u.alone_full_s) >= 1.0
+    mine = [c for c in _untagged(out) if _in_alone(c, s, u)]
+    assert len(mine) == 1, [(c.tag, c.status, c.reason[:80]) for c in out]
+    c = mine[0]
+    assert f"led {t.tag} onto the platform" in c.reason
+    assert abs(c.samples_kg.mean() / u.weight_kg - 1) < 0.01
+    assert c.t_end_ns <= s.t0_ns + t.tag_read_times_s[0] * 1e9  # before the read cow's read
+    host = next(x for x in out if x.tag == t.tag)
+    assert host.index == c.index + 1 and host.t_on_ns == c.t_on_ns and host.t_off_ns > c.t_off_ns
+    assert "an unread cow stood alone before her read" in host.reason
+    # her weight, if any, is still taken after her own read
+    if host.status != "unweighable":
+        assert (host.t_start_ns - s.t0_ns) / 1e9 > t.tag_read_times_s[0]
+    _, off = _sim_crossings(session, herd_seed, group, weigh_unread=False)
+    assert not [x for x in _untagged(off) if _in_alone(x, s, u)]
+
+
+def test_after_an_unread_leader_her_step_on_to_read_time_starts_where_the_leader_left():
+    # Development session 2080: cow 1's step-on-to-read time was taken from where cow 0 (unread)
+    # stepped on, 3.96 s instead of about 1, and her stretch, ending 2 s before the next read,
+    # was refused as one the next cow may be on. The margin is now measured from the end of
+    # cow 0's "2".
+    s, out = _sim_crossings(2080, 2, 8)
+    t = s.cows[1]
+    host = next(x for x in out if x.tag == t.tag)
+    _, off = _sim_crossings(2080, 2, 8, weigh_unread=False)
+    before = next(x for x in off if x.tag == t.tag)
+    assert "her own step-on-to-read time (3.96 s)" in before.reason  # the premise
+    assert "(3.96 s)" not in host.reason
+
+
+def test_sessions_where_every_cow_was_read_give_no_untagged_crossing():
+    # Development seed 5, every session of its nine groups in which all cows were read: a
+    # cow that crossed alone, or in a crowd of read cows, is never also published untagged.
+    checked = 0
+    for group in range(9):
+        for rep in range(3):
+            s, out = _sim_crossings(5000 + 10 * group + rep, 5, group)
+            if all(c.tag_read_times_s for c in s.cows):
+                checked += 1
+                assert not _untagged(out), [(c.reason[:120]) for c in _untagged(out)]
+    assert checked >= 15
+
+
+def test_a_cow_standing_on_her_front_legs_is_not_an_unread_leader():
+    # Development session 12031 of the alt physics: cow 0 stands with her front legs on for
+    # several seconds before backing off; her front pair (285 kg) is a long flat plateau
+    # that comes on from the empty platform, before her own read. She weighs 568 kg.
+    from services.evaluation import ALT_PHYSICS
+
+    s, out = _sim_crossings(12031, 12, 3, SimParams(**ALT_PHYSICS))
+    cow = s.cows[0]
+    assert cow.kind == "backoff" and cow.tag_read_times_s  # the situation
+    assert not [c for c in _untagged(out) if c.samples_kg.mean() < 0.75 * cow.weight_kg]
+
+
+def test_weigh_unread_is_a_segment_setting_and_checked():
+    assert SegmentSettings().weigh_unread is True
+    stream = SegmentStream.from_settings(SegmentSettings(weigh_unread=False), lambda tag: None)
+    assert stream._core_settings["weigh_unread"] is False
+    with pytest.raises(ValueError, match="weigh_unread"):
+        SegmenterParams(weigh_unread="no")
