@@ -112,8 +112,7 @@ like the cow:
   ends before the read cow's read (the read cow is not alone before it). Her stretch is
   the crowd's ``min_alone_s`` at the end that a transient makes sure (the follower's
   front-off, the leader's hind-on); its halves must weigh alike. The read cow's own choice
-  is unchanged, except that after an unread leader her step-on-to-read time runs from the
-  end of the leader's "2", not from the episode start, and her read's phase is not learned;
+  is unchanged; such a section teaches neither the read's phase nor a lone cow's swing;
 - how much a lone cow's load swings is learned from the lone passes and episode leaders
   (``plateau_tolerances``): a herd or scale whose cows swing more alone than the one-plateau
   checks were set for (``lone_split_ref``, ``lone_flat_ref``) gets their tolerances scaled
@@ -597,7 +596,6 @@ class _Episode:
     sec_read: int | None = None  # index of the section cow's own (first) tag read
     prev_read: int | None = None  # the previous section's cow's read in this episode, if any
     sec_alone_seen: bool = False  # the closed section had a plateau that weighs like its cow
-    sec_step_on: int | None = None  # her step-on when an unread cow led her onto the platform
 
 
 @dataclass
@@ -1527,8 +1525,6 @@ class Segmenter:
         if (self.params.weigh_unread and ref is not None and read_at is not None
                 and ep.sec_cut == ep.start and ep.left == "empty"):
             leader = self._unread_leader(ep, ref, read_at, b, right_kind)
-        # after an unread leader she stepped on where the leader's "2" ended
-        ep.sec_step_on = leader[1] if leader is not None else None
         if leader is None:  # (the load came on with the leader: her own phase is not known)
             self._learn_read_phase(ep, b, ref)  # her own read counts for her own section too
         d = self._decide(ep, b, right_kind, ref, read_at, merge=True)
@@ -1731,8 +1727,8 @@ class Segmenter:
         first ``min_alone_s`` is kept, its halves must weigh alike, and it must end before
         the read cow's read (she is not alone before it, so it is not her "2").
 
-        Returns that stretch and the end of the leader's "2" (at most the read), where the
-        read cow stepped on at the earliest; ``None`` when the load does not show her so.
+        Returns that stretch and the end of the leader's "2" (at most the read: the end of
+        her crossing); ``None`` when the load does not show her so.
         """
         p = self.params
         half = self.cost.min_len // 2
@@ -1999,14 +1995,13 @@ class Segmenter:
                               f"{gap / p.rate_hz:.2f} s from the previous cow's read to hers, where "
                               "the next cow's read was due: that cow's read was missed and this "
                               "stretch is hers, not weighed")
-        step_on = ep.sec_cut if ep.sec_step_on is None else max(ep.sec_cut, ep.sec_step_on)
-        if right_kind == "tag" and own is not None and own > step_on:
+        if right_kind == "tag" and own is not None and own > ep.sec_cut:
             rel = p.next_read_margin_rel if step_on_seen else p.unseen_step_on_margin_rel
-            margin = int(rel * (own - step_on))
+            margin = int(rel * (own - ep.sec_cut))
             if e > b - margin:
                 return None, (reason + f"; but it ends {(b - e) / p.rate_hz:.2f} s before the "
                               f"next cow's read, less than {rel:g} x her own "
-                              f"step-on-to-read time ({(own - step_on) / p.rate_hz:.2f} s): "
+                              f"step-on-to-read time ({(own - ep.sec_cut) / p.rate_hz:.2f} s): "
                               "the next cow may be on, not weighed")
         f = np.array(self._f[s - self._base : e - self._base]) - ep.zero_kg
         half = f.size // 2

@@ -89,20 +89,6 @@ def test_an_unread_leader_is_weighed_without_a_tag_in_her_alone_stage(session, h
     assert not [x for x in _untagged(off) if _in_alone(x, s, u)]
 
 
-def test_after_an_unread_leader_her_step_on_to_read_time_starts_where_the_leader_left():
-    # Development session 2080: cow 1's step-on-to-read time was taken from where cow 0 (unread)
-    # stepped on, 3.96 s instead of about 1, and her stretch, ending 2 s before the next read,
-    # was refused as one the next cow may be on. The margin is now measured from the end of
-    # cow 0's "2".
-    s, out = _sim_crossings(2080, 2, 8)
-    t = s.cows[1]
-    host = next(x for x in out if x.tag == t.tag)
-    _, off = _sim_crossings(2080, 2, 8, weigh_unread=False)
-    before = next(x for x in off if x.tag == t.tag)
-    assert "her own step-on-to-read time (3.96 s)" in before.reason  # the premise
-    assert "(3.96 s)" not in host.reason
-
-
 def test_sessions_where_every_cow_was_read_give_no_untagged_crossing():
     # Development seed 5, every session of its nine groups in which all cows were read: a
     # cow that crossed alone, or in a crowd of read cows, is never also published untagged.
@@ -134,3 +120,21 @@ def test_weigh_unread_is_a_segment_setting_and_checked():
     assert stream._core_settings["weigh_unread"] is False
     with pytest.raises(ValueError, match="weigh_unread"):
         SegmenterParams(weigh_unread="no")
+
+
+@pytest.mark.parametrize(("session", "herd_seed", "group"), [(1062, 1, 6), (2080, 2, 8)])
+def test_unread_cows_are_found_alike_batch_by_batch(session, herd_seed, group):
+    # The live service feeds batches of 20 samples with the reads in between; the crossings,
+    # the unread cows' too, must be those of the whole session fed at once (walkweigh process
+    # and the service agree).
+    from services.acquire.simulator import make_herd, simulate_session
+    from services.evaluation import _segment
+    from shared.config import Settings
+
+    herd = make_herd(herd_seed, 54)[6 * group : 6 * group + 6]
+    s = simulate_session(session, n_cows=6, params=SimParams(), herd=herd)
+    live = _segment(s, dict(herd), Settings())
+    _, whole = _sim_crossings(session, herd_seed, group)
+    assert _untagged(live)
+    key = [(c.index, c.tag, c.status, c.start, c.end, c.t_on_ns, c.t_off_ns) for c in whole]
+    assert [(c.index, c.tag, c.status, c.start, c.end, c.t_on_ns, c.t_off_ns) for c in live] == key
