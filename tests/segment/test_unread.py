@@ -31,6 +31,18 @@ def _same(c, d) -> bool:
         d.tag, d.status, d.start, d.end, d.t_on_ns, d.t_off_ns, d.reason.split("; an unread")[0])
 
 
+def _her_untagged_crossing(s, out, u, t):
+    """The one untagged crossing inside unread cow ``u``'s alone stage, next to read cow ``t``."""
+    assert not u.tag_read_times_s and t.tag_read_times_s  # the situation
+    assert max(b - a for a, b in u.alone_full_s) >= 1.0  # she stood alone long enough
+    mine = [c for c in _untagged(out) if _in_alone(c, s, u)]
+    assert len(mine) == 1, [(c.tag, c.status, c.reason[:80]) for c in out]
+    c = mine[0]
+    assert c.tag_source == "none" and c.crowded and c.reason.startswith("no tag read: ")
+    assert abs(c.samples_kg.mean() / u.weight_kg - 1) < 0.01
+    return c
+
+
 @pytest.mark.parametrize(("session", "herd_seed", "group", "unread", "read"), [
     # cow 5's read is missed; she follows cow 4 (read) off the platform: "2" of cow 4, her
     # hind pair, cow 5's front pair, cow 5's "2", her hind pair, empty
@@ -43,14 +55,9 @@ def test_an_unread_follower_is_weighed_without_a_tag_in_her_alone_stage(session,
                                                                         unread, read):
     s, out = _sim_crossings(session, herd_seed, group)
     u, t = s.cows[unread], s.cows[read]
-    assert not u.tag_read_times_s and t.tag_read_times_s and u.t_on_s < t.t_off_s  # the situation
-    assert max(b - a for a, b in u.alone_full_s) >= 1.0  # she stood alone long enough
-    mine = [c for c in _untagged(out) if _in_alone(c, s, u)]
-    assert len(mine) == 1, [(c.tag, c.status, c.reason[:80]) for c in out]
-    c = mine[0]
-    assert c.tag_source == "none" and c.crowded and c.reason.startswith("no tag read: ")
+    assert u.t_on_s < t.t_off_s  # she came on before the read cow left
+    c = _her_untagged_crossing(s, out, u, t)
     assert f"followed {t.tag}" in c.reason
-    assert abs(c.samples_kg.mean() / u.weight_kg - 1) < 0.01
     host = next(x for x in out if x.tag == t.tag)
     assert host.crowded and "an unread cow followed her" in host.reason
     assert host.index + 1 == c.index and c.t_on_ns > host.t_on_ns  # published right after hers
@@ -71,13 +78,9 @@ def test_an_unread_leader_is_weighed_without_a_tag_in_her_alone_stage(session, h
                                                                       unread, read):
     s, out = _sim_crossings(session, herd_seed, group)
     u, t = s.cows[unread], s.cows[read]
-    assert not u.tag_read_times_s and t.tag_read_times_s and t.t_on_s < u.t_off_s  # the situation
-    assert max(b - a for a, b in u.alone_full_s) >= 1.0
-    mine = [c for c in _untagged(out) if _in_alone(c, s, u)]
-    assert len(mine) == 1, [(c.tag, c.status, c.reason[:80]) for c in out]
-    c = mine[0]
+    assert t.t_on_s < u.t_off_s  # the read cow came on before she left
+    c = _her_untagged_crossing(s, out, u, t)
     assert f"led {t.tag} onto the platform" in c.reason
-    assert abs(c.samples_kg.mean() / u.weight_kg - 1) < 0.01
     assert c.t_end_ns <= s.t0_ns + t.tag_read_times_s[0] * 1e9  # before the read cow's read
     host = next(x for x in out if x.tag == t.tag)
     assert host.index == c.index + 1 and host.t_on_ns == c.t_on_ns and host.t_off_ns > c.t_off_ns
