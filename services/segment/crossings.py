@@ -1645,14 +1645,19 @@ class Segmenter:
         self.n_unread += 1
         return c
 
-    def _halves_agree(self, ep: _Episode, sub: Subsection) -> bool:
-        """True if the two halves of ``sub``'s core weigh within the split tolerance of it."""
-        f = np.array(self._f[sub.core_start - self._base : sub.core_end - self._base]) - ep.zero_kg
+    def _halves(self, ep: _Episode, s: int, e: int) -> tuple[float, float] | None:
+        """Mean filtered load of the two halves of ``[s, e)``, kg; ``None`` if one is empty."""
+        f = np.array(self._f[s - self._base : e - self._base]) - ep.zero_kg
         half = f.size // 2
         h0, h1 = f[:half], f[f.size - half:]
         h0, h1 = h0[np.isfinite(h0)], h1[np.isfinite(h1)]
-        split = self.plateau_tolerances(f.size)[0]
-        return bool(h0.size and h1.size and abs(h0.mean() - h1.mean()) <= split * abs(sub.mean_kg))
+        return (float(h0.mean()), float(h1.mean())) if h0.size and h1.size else None
+
+    def _halves_agree(self, ep: _Episode, sub: Subsection) -> bool:
+        """True if the two halves of ``sub``'s core weigh within the split tolerance of it."""
+        h = self._halves(ep, sub.core_start, sub.core_end)
+        split = self.plateau_tolerances(sub.core_end - sub.core_start)[0]
+        return h is not None and abs(h[0] - h[1]) <= split * abs(sub.mean_kg)
 
     def _unread_follower(self, ep: _Episode, mine: list[Subsection], ref: float,
                          chosen: Subsection | None, read_at: int) -> tuple[Subsection, int] | None:
@@ -2003,16 +2008,14 @@ class Segmenter:
                               f"next cow's read, less than {rel:g} x her own "
                               f"step-on-to-read time ({(own - ep.sec_cut) / p.rate_hz:.2f} s): "
                               "the next cow may be on, not weighed")
-        f = np.array(self._f[s - self._base : e - self._base]) - ep.zero_kg
-        half = f.size // 2
-        h0, h1 = f[:half], f[f.size - half:]
-        h0, h1 = h0[np.isfinite(h0)], h1[np.isfinite(h1)]
+        h = self._halves(ep, s, e)
         level = ref if ref is not None else chosen.mean_kg
         split = self.plateau_tolerances(e - s)[0]
-        if h0.size and h1.size and abs(h0.mean() - h1.mean()) > split * level:
-            return None, (reason + f"; but its halves weigh {h0.mean():.0f} and "
-                          f"{h1.mean():.0f} kg (> {split:.0%} apart): not one "
+        if h is not None and abs(h[0] - h[1]) > split * level:
+            return None, (reason + f"; but its halves weigh {h[0]:.0f} and "
+                          f"{h[1]:.0f} kg (> {split:.0%} apart): not one "
                           "plateau, not weighed")
+        f = np.array(self._f[s - self._base : e - self._base]) - ep.zero_kg
         f = f[np.isfinite(f)]
         if shared and ref is not None and f.size and abs(f.mean() - ref) > p.crowd_tol_rel * ref:
             return None, (reason + f"; but it weighs {f.mean():.0f} kg, more than "

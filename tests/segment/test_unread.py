@@ -43,53 +43,44 @@ def _her_untagged_crossing(s, out, u, t):
     return c
 
 
-@pytest.mark.parametrize(("session", "herd_seed", "group", "unread", "read"), [
+@pytest.mark.parametrize(("session", "herd_seed", "group", "unread", "read", "role"), [
     # cow 5's read is missed; she follows cow 4 (read) off the platform: "2" of cow 4, her
     # hind pair, cow 5's front pair, cow 5's "2", her hind pair, empty
-    (1062, 1, 6, 5, 4),
+    (1062, 1, 6, 5, 4, "followed"),
     # cow 5 follows cow 4 closely ("1+1" of both weighs like cow 4, then "1+2" of two cows);
     # cow 4 led the episode and is refused, as both plateaus weigh alike
-    (6071, 6, 7, 5, 4),
-])
-def test_an_unread_follower_is_weighed_without_a_tag_in_her_alone_stage(session, herd_seed, group,
-                                                                        unread, read):
-    s, out = _sim_crossings(session, herd_seed, group)
-    u, t = s.cows[unread], s.cows[read]
-    assert u.t_on_s < t.t_off_s  # she came on before the read cow left
-    c = _her_untagged_crossing(s, out, u, t)
-    assert f"followed {t.tag}" in c.reason
-    host = next(x for x in out if x.tag == t.tag)
-    assert host.crowded and "an unread cow followed her" in host.reason
-    assert host.index + 1 == c.index and c.t_on_ns > host.t_on_ns  # published right after hers
-    # nothing else changes: without the rule, the read cow's crossing is the same one
-    _, off = _sim_crossings(session, herd_seed, group, weigh_unread=False)
-    assert not [x for x in _untagged(off) if _in_alone(x, s, u)]
-    assert _same(next(x for x in off if x.tag == t.tag), host)
-
-
-@pytest.mark.parametrize(("session", "herd_seed", "group", "unread", "read"), [
+    (6071, 6, 7, 5, 4, "followed"),
     # cow 0 leads the episode unread; cow 1's read is the episode's first: their section
     # starts where cow 0 stepped on, and cow 0's "2" and cow 1's "1+1" weigh alike (672 / 678 kg)
-    (2080, 2, 8, 0, 1),
+    (2080, 2, 8, 0, 1, "led"),
     # cow 3 (703 kg) leads cow 4 (768 kg) unread, at a slow walk
-    (3042, 3, 4, 3, 4),
+    (3042, 3, 4, 3, 4, "led"),
 ])
-def test_an_unread_leader_is_weighed_without_a_tag_in_her_alone_stage(session, herd_seed, group,
-                                                                      unread, read):
+def test_an_unread_cow_is_weighed_without_a_tag_in_her_alone_stage(session, herd_seed, group,
+                                                                   unread, read, role):
     s, out = _sim_crossings(session, herd_seed, group)
     u, t = s.cows[unread], s.cows[read]
-    assert t.t_on_s < u.t_off_s  # the read cow came on before she left
     c = _her_untagged_crossing(s, out, u, t)
-    assert f"led {t.tag} onto the platform" in c.reason
-    assert c.t_end_ns <= s.t0_ns + t.tag_read_times_s[0] * 1e9  # before the read cow's read
     host = next(x for x in out if x.tag == t.tag)
-    assert host.index == c.index + 1 and host.t_on_ns == c.t_on_ns and host.t_off_ns > c.t_off_ns
-    assert "an unread cow stood alone before her read" in host.reason
-    # her weight, if any, is still taken after her own read
-    if host.status != "unweighable":
-        assert (host.t_start_ns - s.t0_ns) / 1e9 > t.tag_read_times_s[0]
+    if role == "followed":
+        assert u.t_on_s < t.t_off_s  # she came on before the read cow left
+        assert f"followed {t.tag}" in c.reason
+        assert host.crowded and "an unread cow followed her" in host.reason
+        assert host.index + 1 == c.index and c.t_on_ns > host.t_on_ns  # published right after hers
+    else:
+        assert t.t_on_s < u.t_off_s  # the read cow came on before she left
+        assert f"led {t.tag} onto the platform" in c.reason
+        assert c.t_end_ns <= s.t0_ns + t.tag_read_times_s[0] * 1e9  # before the read cow's read
+        assert host.index == c.index + 1 and host.t_on_ns == c.t_on_ns and host.t_off_ns > c.t_off_ns
+        assert "an unread cow stood alone before her read" in host.reason
+        # her weight, if any, is still taken after her own read
+        if host.status != "unweighable":
+            assert (host.t_start_ns - s.t0_ns) / 1e9 > t.tag_read_times_s[0]
+    # without the rule she is not weighed
     _, off = _sim_crossings(session, herd_seed, group, weigh_unread=False)
     assert not [x for x in _untagged(off) if _in_alone(x, s, u)]
+    if role == "followed":  # and the read cow's crossing is the same one
+        assert _same(next(x for x in off if x.tag == t.tag), host)
 
 
 def test_sessions_where_every_cow_was_read_give_no_untagged_crossing():
