@@ -139,7 +139,7 @@ def run_protocol(seed: int, methods: Sequence[str], settings: Settings, params: 
                 k = _owner(sess.cows, (c.t_start_ns - sess.t0_ns) / 1e9, (c.t_end_ns - sess.t0_ns) / 1e9)
                 owner = rows[first + k] if k is not None else None
                 for method in methods:
-                    est = weigh(np.asarray(c.samples_kg), c.rate_hz, c.status, method)
+                    est = weigh(np.asarray(c.samples_kg), c.rate_hz, c.status, method, c.crowded)
                     if est.weight_kg is None:
                         continue
                     if c.tag is not None and owner is not None and owner.tag != c.tag:

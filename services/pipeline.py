@@ -346,7 +346,7 @@ def process_events(events: Iterable[RawEvent], settings: Settings,
 
     def weighed(found: list[Crossing]) -> Iterator[ProcessedCrossing]:
         for c in found:
-            est = weigh(np.asarray(c.samples_kg), c.rate_hz, c.status, method)
+            est = weigh(np.asarray(c.samples_kg), c.rate_hz, c.status, method, c.crowded)
             yield ProcessedCrossing(c, est.weight_kg, est.uncertainty_kg, est.status, est.method)
 
     # Consecutive batches are fed as one chunk (up to the next tag read): the segmenter gives the

@@ -460,7 +460,7 @@ def _derive(path: str | Path, small: FileContents, blocks: _Blocks, settings: Se
         for c in found:
             msg = crossing_message(c, p.scale, len(crossings))
             crossings.append(msg)
-            est = weigh(np.asarray(c.samples_kg), c.rate_hz, c.status, method)
+            est = weigh(np.asarray(c.samples_kg), c.rate_hz, c.status, method, c.crowded)
             book.record(msg.tag, est.weight_kg, est.status)
             weights.append(m.Weight(seq=len(weights), t_ns=msg.t_ns, scale=p.scale,
                                     crossing_index=msg.index, tag=msg.tag, weight_kg=est.weight_kg,

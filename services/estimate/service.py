@@ -48,7 +48,7 @@ LOOK_BEHIND = 4
 
 def weight_message(c: m.Crossing, method: str, seq: int) -> m.Weight:
     """The weight of one crossing message."""
-    est = weigh(np.asarray(c.samples_kg, dtype=np.float64), c.rate_hz, c.status, method)
+    est = weigh(np.asarray(c.samples_kg, dtype=np.float64), c.rate_hz, c.status, method, c.crowded)
     return m.Weight(seq=seq, t_ns=c.t_ns, scale=c.scale, crossing_index=c.index, tag=c.tag,
                     weight_kg=est.weight_kg, uncertainty_kg=est.uncertainty_kg, status=est.status,
                     method=est.method, crowded=c.crowded)

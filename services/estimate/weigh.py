@@ -11,7 +11,12 @@ from pathlib import Path
 import numpy as np
 
 from services.estimate import fuzzy, mlp
+from services.estimate._base import unweighable
 from services.estimate.core import DEFAULT_METHOD, ESTIMATORS, WeightEstimate, estimate
+
+#: In a crowd, an estimate whose own 1-sigma uncertainty exceeds this share of the weight is
+#: not published as a weight (see :func:`weigh`).
+CROWD_MAX_UNCERTAINTY_REL = 0.02
 
 _SHIPPED_MLP = mlp.DEFAULT_MODEL_PATH
 _SHIPPED_FUZZY = fuzzy.TRAINED_DATABASE_PATH
@@ -59,8 +64,20 @@ def resolve_method(name: str) -> str:
     return method
 
 
-def weigh(samples_kg: np.ndarray, rate_hz: float, crossing_status: str, method: str) -> WeightEstimate:
+def weigh(samples_kg: np.ndarray, rate_hz: float, crossing_status: str, method: str,
+          crowded: bool = False) -> WeightEstimate:
     """Weight of one crossing; an unweighable crossing gets no weight, never an invented one.
+
+    In a crowd (``crowded``: another cow shared the platform during the crossing) a stretch
+    whose ``cycles`` estimate is uncertain by more than ``CROWD_MAX_UNCERTAINTY_REL`` (2 %) of
+    the weight is ``unweighable`` for every method, the figures kept in the reason. One cow
+    alone on four legs loads the platform with a force that repeats with her gait, so
+    whole-cycle means agree (``cycles``'s uncertainty is their spread and the residue that
+    does not repeat); a stretch that also holds a neighbour's legs sums two gaits of different
+    strides and does not repeat. On the development seeds the crowded weights within 1 % had
+    uncertainties under 0.8 % (p90), most of those more than 2 % off were above 2 %. A lone
+    pass keeps its weight (an uncertain one is ``low_confidence``): no other cow can be in it.
+    The rule sits here, in the core, so the live service and ``walkweigh process`` agree.
 
     Parameters
     ----------
@@ -72,11 +89,27 @@ def weigh(samples_kg: np.ndarray, rate_hz: float, crossing_status: str, method: 
         The segmenter's status (``ok``, ``long``, ``unweighable``).
     method : str
         A resolved estimator name (see :func:`resolve_method`).
+    crowded : bool
+        The segmenter's ``crowded`` flag of the crossing.
 
     """
     if crossing_status == "unweighable" or len(samples_kg) == 0:
         return WeightEstimate(weight_kg=None, uncertainty_kg=None, status="unweighable", method=method)
     if crossing_status == "long":
         # A cow standing still: plain averaging is the right estimate (thesis §7.3, > 5 s).
-        return estimate(np.asarray(samples_kg, dtype=np.float64), rate_hz, "mean")
-    return estimate(np.asarray(samples_kg, dtype=np.float64), rate_hz, method)
+        est = estimate(np.asarray(samples_kg, dtype=np.float64), rate_hz, "mean")
+    else:
+        est = estimate(np.asarray(samples_kg, dtype=np.float64), rate_hz, method)
+    if crowded and est.weight_kg is not None:
+        # the stretch is judged by the whole-cycle test, whatever method weighs it: every
+        # method weighs the same crossings (the baselines' own uncertainties measure other things)
+        cyc = est if method == "cycles" and crossing_status != "long" else estimate(
+            np.asarray(samples_kg, dtype=np.float64), rate_hz, "cycles")
+        if (cyc.weight_kg is not None and cyc.uncertainty_kg is not None
+                and cyc.uncertainty_kg > CROWD_MAX_UNCERTAINTY_REL * abs(cyc.weight_kg)):
+            return unweighable(est.method, (
+                f"in a crowd, whole gait cycles give {cyc.weight_kg:.1f} +- "
+                f"{cyc.uncertainty_kg:.1f} kg: uncertainty over {CROWD_MAX_UNCERTAINTY_REL:.0%} "
+                "of the weight, the load does not repeat with one gait (another cow's legs in "
+                "the stretch?)" + (f"; {cyc.reason}" if cyc.reason else "")))
+    return est
