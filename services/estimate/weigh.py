@@ -14,8 +14,8 @@ from services.estimate import fuzzy, mlp
 from services.estimate._base import unweighable
 from services.estimate.core import DEFAULT_METHOD, ESTIMATORS, WeightEstimate, estimate
 
-#: In a crowd, an estimate whose own 1-sigma uncertainty exceeds this share of the weight is
-#: not published as a weight (see :func:`weigh`).
+#: In a crowd, a stretch whose ``cycles`` estimate has a 1-sigma uncertainty above this share
+#: of the weight is not weighed (see :func:`weigh`).
 CROWD_MAX_UNCERTAINTY_REL = 0.02
 
 _SHIPPED_MLP = mlp.DEFAULT_MODEL_PATH
@@ -95,16 +95,13 @@ def weigh(samples_kg: np.ndarray, rate_hz: float, crossing_status: str, method: 
     """
     if crossing_status == "unweighable" or len(samples_kg) == 0:
         return WeightEstimate(weight_kg=None, uncertainty_kg=None, status="unweighable", method=method)
-    if crossing_status == "long":
-        # A cow standing still: plain averaging is the right estimate (thesis §7.3, > 5 s).
-        est = estimate(np.asarray(samples_kg, dtype=np.float64), rate_hz, "mean")
-    else:
-        est = estimate(np.asarray(samples_kg, dtype=np.float64), rate_hz, method)
+    x = np.asarray(samples_kg, dtype=np.float64)
+    # A cow standing still: plain averaging is the right estimate (thesis §7.3, > 5 s).
+    est = estimate(x, rate_hz, "mean" if crossing_status == "long" else method)
     if crowded and est.weight_kg is not None:
         # the stretch is judged by the whole-cycle test, whatever method weighs it: every
         # method weighs the same crossings (the baselines' own uncertainties measure other things)
-        cyc = est if method == "cycles" and crossing_status != "long" else estimate(
-            np.asarray(samples_kg, dtype=np.float64), rate_hz, "cycles")
+        cyc = est if est.method == "cycles" else estimate(x, rate_hz, "cycles")
         if (cyc.weight_kg is not None and cyc.uncertainty_kg is not None
                 and cyc.uncertainty_kg > CROWD_MAX_UNCERTAINTY_REL * abs(cyc.weight_kg)):
             return unweighable(est.method, (
