@@ -100,6 +100,12 @@ def _owner(cows: Sequence[CowTruth], a_s: float, b_s: float) -> int | None:
     return on[0] if len(on) == 1 else None
 
 
+def protocol_references(seed: int, herd: Sequence[tuple[str, float]]) -> dict[str, float]:
+    """The protocol's reference weights: each true weight times ``1 + N(0, REFERENCE_SPREAD)``."""
+    rng = np.random.default_rng([seed, 11])
+    return {tag: kg * (1 + REFERENCE_SPREAD * rng.standard_normal()) for tag, kg in herd}
+
+
 def run_protocol(seed: int, methods: Sequence[str], settings: Settings, params: SimParams,
                  groups: int = 9, cows_per_group: int = 6, repeats: int = 3,
                  warm: bool = False) -> dict[str, object]:
@@ -115,8 +121,7 @@ def run_protocol(seed: int, methods: Sequence[str], settings: Settings, params: 
         ``wrong_cow`` (weights with a tag, taken from another cow's pass).
     """
     herd = make_herd(seed, groups * cows_per_group)
-    rng = np.random.default_rng([seed, 11])
-    refs = {tag: kg * (1 + REFERENCE_SPREAD * rng.standard_normal()) for tag, kg in herd}
+    refs = protocol_references(seed, herd)
     rows: list[_Row] = []
     untagged = dict.fromkeys(methods, 0)
     wrong_cow = dict.fromkeys(methods, 0)

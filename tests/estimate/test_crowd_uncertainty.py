@@ -12,23 +12,18 @@ import pytest
 
 from services.acquire.simulator import SimParams, make_herd, simulate_session
 from services.estimate.weigh import CROWD_MAX_UNCERTAINTY_REL, weigh
-from services.evaluation import REFERENCE_SPREAD, _segment
+from services.evaluation import _segment, protocol_references
 from shared.config import Settings
+from tests.segment.test_unread import _in_alone
 
 
 def _session(seed: int, group: int, rep: int):
     """Session ``(seed, group, rep)`` of the protocol and its crossings, as ``evaluate`` has them."""
     herd = make_herd(seed, 54)
-    rng = np.random.default_rng([seed, 11])
-    refs = {t: kg * (1 + REFERENCE_SPREAD * rng.standard_normal()) for t, kg in herd}
+    refs = protocol_references(seed, herd)
     s = simulate_session(seed * 1000 + group * 10 + rep, n_cows=6, params=SimParams(),
                          herd=herd[group * 6:(group + 1) * 6])
     return s, _segment(s, refs, Settings())
-
-
-def _inside_alone(c, s, cow) -> bool:
-    a, b = (c.t_start_ns - s.t0_ns) / 1e9, (c.t_end_ns - s.t0_ns) / 1e9
-    return any(x - 0.01 <= a and b <= y + 0.01 for x, y in cow.alone_full_s)
 
 
 def test_a_crowded_stretch_holding_a_neighbours_legs_gets_no_weight():
@@ -38,7 +33,7 @@ def test_a_crowded_stretch_holding_a_neighbours_legs_gets_no_weight():
     s, out = _session(8, 4, 0)
     cow = s.cows[3]
     c = next(c for c in out if c.tag == cow.tag)
-    assert c.crowded and c.status == "ok" and not _inside_alone(c, s, cow)  # the premise
+    assert c.crowded and c.status == "ok" and not _in_alone(c, s, cow)  # the premise
     x = np.asarray(c.samples_kg)
     alone = weigh(x, c.rate_hz, c.status, "cycles")  # as if no other cow had been on
     assert alone.weight_kg is not None and abs(alone.weight_kg / cow.weight_kg - 1) > 0.02
@@ -56,7 +51,7 @@ def test_crowded_weights_inside_the_cows_alone_stage_are_kept(seed, group, rep):
     kept = 0
     for c in out:
         cow = by_tag.get(c.tag)
-        if cow is None or not c.crowded or c.status == "unweighable" or not _inside_alone(c, s, cow):
+        if cow is None or not c.crowded or c.status == "unweighable" or not _in_alone(c, s, cow):
             continue
         est = weigh(np.asarray(c.samples_kg), c.rate_hz, c.status, "cycles", crowded=True)
         assert est.weight_kg is not None, (c.tag, est.reason)

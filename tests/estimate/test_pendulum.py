@@ -85,13 +85,12 @@ def test_fitted_mass_stays_within_the_samples_on_short_crossings():
     """Short crowded stretches at 50 Hz once gave 1.2-1.5 t for a 650 kg cow (free amplitude)."""
     from services.acquire.simulator import SimParams, simulate_session
     from services.estimate.weigh import weigh
-    from services.evaluation import REFERENCE_SPREAD, _segment, make_herd
+    from services.evaluation import _segment, make_herd, protocol_references
     from shared.config import Settings
 
     seed = 1  # a development seed; (group, repeat) below held such crossings
     herd = make_herd(seed, 54)
-    rng = np.random.default_rng([seed, 11])
-    refs = {t: kg * (1 + REFERENCE_SPREAD * rng.standard_normal()) for t, kg in herd}
+    refs = protocol_references(seed, herd)
     weighed = 0
     for g, rep in ((2, 1), (4, 0)):
         sess = simulate_session(seed * 1000 + g * 10 + rep, n_cows=6, params=SimParams(rate_hz=50.0),
