@@ -91,6 +91,12 @@ like the cow:
   ``plateau_tol_rel`` of its median throughout; in a crowd its middle, not its right end, is
   kept (a swing change is only located to within its window, and a still stage can follow
   hers at a slow walk with no change at all);
+- a crowded pass still refused gets a last look for her "2" as the one still stretch that
+  weighs like her (``_still_stage``): the stillest ``min_alone_s`` window within
+  ``weight_tol_rel`` of her reference, grown over its still neighbours, is taken when every
+  other window that weighs like her swings ``swing_ratio`` times more and it stays within
+  ``plateau_tol_rel`` of its median; its middle is kept and passes the last checks (a slow
+  "1+1" can be as still as her "2": then none);
 - a lone pass none of whose plateaus matches her reference is weighed as with no reference
   when the load shows one cow and that plateau weighs more than twice ``weight_tol_rel`` above
   it (a pair of legs never weighs more than the cow: the reference is too low), or more than
@@ -1471,6 +1477,83 @@ class Segmenter:
                                           shared=crowded or _two_cows(mine, ref))
         return chosen, reason, mine, crowded, b_cut, plateau_s, peaks
 
+    def _still_stage(self, ep: _Episode, b: int, right_kind: str, ref: float,
+                     read_at: int | None, d: tuple) -> tuple | None:
+        """Her "2" in a crowd as the one still stretch that weighs like her; ``None``: refused.
+
+        The last look at a crowded section every rule above refused (``d``). At a slow walk
+        the legs step on and off one by one, the overlap stages around her "2" (thesis §5.2:
+        "1+1", "1+2", "2+1") can weigh like her, and neither the transients nor the swing
+        cuts bound it. Yet while she stands alone on four legs a lifted hoof moves its load
+        to her other hooves on the platform, while a cow straddling an edge moves it between
+        platform and ground (see ``swing_shift_curve``); the load is still in her "2" only.
+        So, from her read to the section's end:
+
+        - the ``min_alone_s`` window whose mean weighs within ``weight_tol_rel`` of ``ref``
+          and whose standard deviation ``s`` is least (at least ``swing_floor_rel`` of
+          ``ref``: below, the ratio of two still windows is noise) seeds the stage;
+        - the stage grows over the neighbouring windows that swing at most
+          ``sqrt(swing_ratio) * s`` (half-way, on a log scale, to the ratio that tells two
+          stages apart);
+        - every other window weighing like her, outside the stage, must swing at least
+          ``swing_ratio * s`` (a "1+1" can be as still at a slow walk, and then which one is
+          her "2" is not known: refused);
+        - the stage less ``edge_guard_s`` at each end must stay within ``plateau_tol_rel``
+          of its median (one stage, no leg stepping on or off in it).
+
+        Its middle ``min_alone_s - 2 * edge_guard_s`` is kept, as for the swing cuts (where a
+        stage ends is only known to within a window), and passes the last checks of
+        ``_verify`` as a crowd's stretch whose right end no transient marks.
+        Returns the decision as ``_decide`` does.
+        """
+        p = self.params
+        n, g = self.cost.min_len, self._guard
+        lo = ep.sec_cut if read_at is None else max(ep.sec_cut, read_at + g)
+        if b - lo < n:
+            return None
+        f = np.array(self._f[lo - self._base : b - self._base]) - ep.zero_kg
+        if not np.isfinite(f).all():
+            return None
+        sd = window_std(f, n)
+        c = np.concatenate(([0.0], np.cumsum(f)))
+        mean = (c[n:] - c[:-n]) / n
+        like = np.abs(mean - ref) <= p.weight_tol_rel * ref
+        if not like.any():
+            return None
+        i = int(np.argmin(np.where(like, sd, np.inf)))
+        still = max(float(sd[i]), p.swing_floor_rel * ref)
+        grow = math.sqrt(p.swing_ratio) * still
+        j0 = j1 = i
+        while j0 > 0 and sd[j0 - 1] <= grow:
+            j0 -= 1
+        while j1 + 1 < sd.size and sd[j1 + 1] <= grow:
+            j1 += 1
+        others = like.copy()
+        others[max(0, j0 - n + 1) : j1 + n] = False  # windows that overlap the stage
+        if others.any() and float(sd[others].min()) < p.swing_ratio * still:
+            return None
+        s0, s1 = lo + j0 + g, lo + j1 + n - g
+        keep = max(1, n - 2 * g)
+        if s1 - s0 < keep:
+            return None
+        stage = f[s0 - lo : s1 - lo]
+        med = float(np.median(stage))
+        if not np.all(np.abs(stage - med) <= self.plateau_tolerances()[1] * abs(med)):
+            return None
+        m0 = (s0 + s1 - keep) // 2
+        core = f[m0 - lo : m0 + keep - lo]
+        sub = Subsection(start=m0, end=m0 + keep, left="clip", right="clip",
+                         mean_kg=float(core.mean()), std_kg=float(core.std()),
+                         core_start=m0, core_end=m0 + keep)
+        reason = (f"{d[1]}; still stage: over {(s1 - s0) / p.rate_hz:.2f} s the load weighs "
+                  f"like her and swings {still:.1f} kg, every other stretch that weighs like "
+                  f"her >= {p.swing_ratio:g} x more; its middle min_alone_s-long stretch kept")
+        chosen, reason = self._verify(ep, sub, ep.sec_start, b, right_kind, ref, reason,
+                                      shared=True)
+        if chosen is None:
+            return None
+        return (chosen, reason, d[2], True, d[4], (j1 + n - j0) / p.rate_hz, d[6])
+
     def _unmatched_lone(self, ep: _Episode, b: int, right_kind: str, ref: float,
                         read_at: int | None, d: tuple) -> tuple | None:
         """A lone pass none of whose plateaus matches her reference: is the reference wrong?
@@ -1556,6 +1639,10 @@ class Segmenter:
                     d3[1] + f"; but its load leaves {self.plateau_tolerances()[1]:.0%} of its "
                     "median: not one stage")
                 d = (None, f"{d[1]}; cut where the swing changes too: {why}", *d[2:])
+        if d[0] is None and ref is not None and d[3] and self.params.swing_ratio > 0:
+            # still refused in a crowd: look for her "2" as the one still stretch that
+            # weighs like her, with no transient at all
+            d = self._still_stage(ep, b, right_kind, ref, read_at, d) or d
         if (d[0] is None and ref is not None and not d[3]
                 and d[1].startswith("no subsection")):
             d4 = self._unmatched_lone(ep, b, right_kind, ref, read_at, d)

@@ -905,7 +905,8 @@ def test_with_the_antenna_at_her_step_on_the_next_read_marks_the_step_on_no_rise
 
 @pytest.mark.parametrize("session, cow_index", [(1031, 1), (7000, 3)])
 def test_with_the_antenna_at_her_step_on_her_stretch_starts_later_after_her_read(session,
-                                                                                    cow_index):
+                                                                                    cow_index,
+                                                                                    monkeypatch):
     # Development sessions 1031 (0.26 m/s) and 7000 (0.42 m/s), antenna at the step-on: her
     # read comes as she steps on, not halfway to her hind-on, so her crowd-clipped stretch
     # starts up to a step-on-to-hind-on time later after her read than with the simulator's
@@ -918,6 +919,9 @@ def test_with_the_antenna_at_her_step_on_her_stretch_starts_later_after_her_read
     args = (session, session // 1000, (session % 1000) // 10, geo)
     s, out = _sim_crossings(*args)
     _assert_weighed_in_her_alone_stage(s, out, s.cows[cow_index])
+    # (the still-stage look, which keeps the middle of her "2", not its right end, weighs
+    # the cow of 1031 anyway; without it, the rule alone decides)
+    monkeypatch.setattr(Segmenter, "_still_stage", lambda *args: None)
     _, one = _sim_crossings(*args, expected_read_gap_near_rel=1.0)
     (c,) = [c for c in one if c.tag == s.cows[cow_index].tag]
     assert c.status == "unweighable" and "the next cow's read was due" in c.reason
