@@ -1536,15 +1536,13 @@ class Segmenter:
         keep = max(1, n - 2 * g)
         if s1 - s0 < keep:
             return None
-        stage = f[s0 - lo : s1 - lo]
-        med = float(np.median(stage))
-        if not np.all(np.abs(stage - med) <= self.plateau_tolerances()[1] * abs(med)):
+        stage = Subsection(start=s0, end=s1, left="clip", right="clip", mean_kg=math.nan,
+                           std_kg=math.nan, core_start=s0, core_end=s1)
+        if not self._flat(ep, stage):
             return None
         m0 = (s0 + s1 - keep) // 2
-        core = f[m0 - lo : m0 + keep - lo]
-        sub = Subsection(start=m0, end=m0 + keep, left="clip", right="clip",
-                         mean_kg=float(core.mean()), std_kg=float(core.std()),
-                         core_start=m0, core_end=m0 + keep)
+        sub = self._recore(ep, replace(stage, start=m0, end=m0 + keep, core_start=m0,
+                                       core_end=m0 + keep))
         reason = (f"{d[1]}; still stage: over {(s1 - s0) / p.rate_hz:.2f} s the load weighs "
                   f"like her and swings {still:.1f} kg, every other stretch that weighs like "
                   f"her >= {p.swing_ratio:g} x more; its middle min_alone_s-long stretch kept")
