@@ -14,7 +14,7 @@ import secrets
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import zenoh
@@ -272,10 +272,18 @@ def subscribe(
     return declare_subscriber(session, key, _on_sample, recover)
 
 
-def query(session: zenoh.Session, key: str, kind: type[m.Message], timeout_s: float) -> m.Message | None:
-    """Ask a queryable and return its first valid reply, or None on timeout or error reply."""
+def query(session: zenoh.Session, key: str, kind: type[m.Message], timeout_s: float,
+          parameters: Mapping[str, object] | None = None) -> m.Message | None:
+    """Ask a queryable and return its first valid reply, or None on timeout or error reply.
+
+    ``parameters`` go into the selector (``key?name=value;...``); the queryable reads them from
+    ``query.parameters``.
+    """
+    selector = key
+    if parameters:
+        selector += "?" + ";".join(f"{name}={value}" for name, value in parameters.items())
     try:
-        replies = session.get(key, timeout=timeout_s)
+        replies = session.get(selector, timeout=timeout_s)
         for reply in replies:
             if reply.ok is None:
                 log.debug("error reply on %s: %s", key, reply.err.payload.to_bytes())

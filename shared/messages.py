@@ -415,11 +415,17 @@ class HerdLatest(Message, frozen=True, kw_only=True):
     cows: list[CowLatest] = []
 
 
+#: Parameter of the recorded-samples query: the end (exclusive) of the samples acquire published.
+PUBLISHED_END = "published_end"
+
+
 class Recorded(Message, frozen=True, kw_only=True):
     """Reply to a recorded-samples query: how far the store has recorded one scale's samples.
 
     Acquire asks it before it ends its session (``acquire.linger_s``): what only its cache
-    holds would be lost with it.
+    holds would be lost with it. The query's parameter :data:`PUBLISHED_END` (acquire's
+    ``first_index`` after its last batch) tells the store where the samples end, so it also asks
+    for the ones after its last recorded batch, which no later batch would show missing.
 
     Attributes
     ----------

@@ -275,6 +275,9 @@ class StoreWatch:
 
     A thread, so a store that is down (its query times out) never holds up publishing.
     ``seen`` tells whether any store answered during the session; ``last`` is its latest answer.
+    Once ``published_end`` is set (the source has ended: every sample is published), each query
+    carries it, so the store also learns of samples it never saw a later batch after (a restart
+    that resumed the timeline just before its end).
     """
 
     def __init__(self, session, key: str, stop: threading.Event, period_s: float = 1.0) -> None:
@@ -285,6 +288,7 @@ class StoreWatch:
         self._closed = threading.Event()
         self.seen = False
         self.last: m.Recorded | None = None
+        self.published_end: int | None = None
         self._fresh = threading.Condition()
         self._thread = threading.Thread(target=self._run, name="acquire-store-watch", daemon=True)
 
@@ -309,7 +313,9 @@ class StoreWatch:
     def _run(self) -> None:
         while not (self._closed.is_set() or self._stop.is_set()):
             started = time.monotonic()
-            reply = bus.query(self._session, self._key, m.Recorded, timeout_s=self.period_s)
+            end = self.published_end
+            reply = bus.query(self._session, self._key, m.Recorded, timeout_s=self.period_s,
+                              parameters=None if end is None else {m.PUBLISHED_END: end})
             if isinstance(reply, m.Recorded):
                 with self._fresh:
                     self.seen, self.last = True, reply
@@ -328,13 +334,15 @@ def linger(watch: StoreWatch, end: int, linger_s: float, stop: threading.Event, 
     """
     if linger_s <= 0 or not watch.seen:
         return False
+    watch.published_end = end
     deadline = time.monotonic() + linger_s
     reply = watch.last
     told = False
     while not stop.is_set():
         if (reply is not None and reply.samples_end is not None and reply.samples_end >= end
                 and reply.samples_missing == 0):
-            log.info("store recorded all %d samples: ending the session", end)
+            log.info("store recorded all %d samples (or counted lost what no cache held): "
+                     "ending the session", end)
             return True
         left = deadline - time.monotonic()
         if left <= 0:

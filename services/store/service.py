@@ -15,6 +15,9 @@ paths bring it back, and what comes twice is skipped:
   opens a hole (:class:`SampleLedger`), and the store asks the samples' publishers again until
   one answers. A hole still open then is gone for good (the cache no longer holds it, or
   acquire itself was down): logged and counted as ``samples_lost`` in the Health message.
+  The samples after the last batch recorded have no later batch to show them missing: acquire
+  tells where its samples end when its source has ended (the recorded-samples query), and
+  what is short of that is a hole too.
 
 What it had already recorded before a crash comes again; it is recognised by
 ``(key, seq, t_ns)`` against the newest recordings (read at start, complete chunks only: what
@@ -278,6 +281,14 @@ class _Answered:
     attempts: int
 
 
+@dataclass(frozen=True)
+class _Published:
+    """Inbox item: acquire says it published the samples of ``topic`` up to ``end`` (exclusive)."""
+
+    topic: str
+    end: int
+
+
 @dataclass
 class _Ask:
     since_ns: int | None
@@ -414,7 +425,7 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
                 folder, scale, rotate_s=st.rotate_s, rotate_bytes=int(st.rotate_mb * 2**20),
                 flush_s=st.flush_s)
         return rec
-    inbox: queue.Queue[tuple[str, bytes] | _Answered] = queue.Queue(maxsize=100_000)
+    inbox: queue.Queue[tuple[str, bytes] | _Answered | _Published] = queue.Queue(maxsize=100_000)
 
     def deliver(item: tuple[str, bytes] | _Answered) -> None:
         # Replayed messages wait for room: dropping one would only open a hole to ask again.
@@ -481,7 +492,16 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
     def on_recorded(q: zenoh.Query) -> None:
         # acquire asks before it ends its session: has every sample it published been recorded?
         scale = str(q.key_expr).split("/")[2]
-        ledger = ledgers.get(KEYS["samples"].expr(b.farm, scale))
+        topic = KEYS["samples"].expr(b.farm, scale)
+        end = q.parameters.get(m.PUBLISHED_END)
+        if end is not None:
+            try:
+                inbox.put_nowait(_Published(topic, int(end)))
+            except ValueError:
+                log.warning("recorded-samples query with a bad %s: %r", m.PUBLISHED_END, end)
+            except queue.Full:
+                health.count("dropped_inbox_full")
+        ledger = ledgers.get(topic)
         reply = m.Recorded(seq=0, t_ns=time.time_ns(), scale=scale,
                            samples_end=ledger.end if ledger else None,
                            samples_missing=ledger.missing if ledger else 0)
@@ -557,6 +577,29 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
             ledger.stamp(catchup.want(bus.replay_key(topic), since))
         health.counters["samples_missing"] = sum(lg.missing for lg in ledgers.values())
 
+    claims: dict[str, tuple[int, int]] = {}  # topic -> (published end, recorded end) last seen
+
+    def published(p: _Published) -> None:
+        # Samples after the last batch recorded open no hole by themselves: only a later batch
+        # shows them missing, and none comes when acquire restarted just before its source
+        # ended. Its end, told once the source ended, does. Two queries a period apart that
+        # find the recording short of it and not moving: what is left is no longer in flight.
+        ledger = ledgers.get(p.topic)
+        if ledger is None or ledger.end is None or p.end <= ledger.end:
+            claims.pop(p.topic, None)
+            return
+        if claims.get(p.topic) != (p.end, ledger.end):
+            claims[p.topic] = (p.end, ledger.end)
+            return
+        del claims[p.topic]
+        since = ledger.end_t_ns
+        ledger.add(p.end, 0, since)
+        hole = ledger.holes[-1]
+        log.info("samples %d to %d of %s missing (acquire published up to %d): asking its "
+                 "publishers", hole.start, hole.end - 1, p.topic, p.end)
+        ledger.stamp(catchup.want(bus.replay_key(p.topic), since))
+        health.counters["samples_missing"] = sum(lg.missing for lg in ledgers.values())
+
     def answered(a: _Answered) -> None:
         topic = bus.replay_topic(a.key)
         health.count("replays_answered")
@@ -608,9 +651,11 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         db_failing = False
 
     health.set("ok", f"recording {prefix} to {folder}")
-    def take(item: tuple[str, bytes] | _Answered) -> None:
+    def take(item: tuple[str, bytes] | _Answered | _Published) -> None:
         if isinstance(item, _Answered):
             answered(item)
+        elif isinstance(item, _Published):
+            published(item)
         else:
             handle(*item)
 

@@ -549,6 +549,50 @@ def test_samples_no_cache_holds_are_counted_lost(system):
     assert _store_log_says(system, f"samples {recorded_end} to {resume - 1} of {SAMPLES} are lost")
 
 
+def test_samples_after_the_last_batch_are_counted_lost_when_acquire_ends_there(system):
+    """acquire killed and restarted just before its source ends: no later batch shows the hole.
+
+    The restarted acquire resumes its timeline at the source's end and publishes nothing more,
+    so only the end it tells while it waits for the store (the recorded-samples query) shows
+    the store what it never got; without it acquire waits out ``linger_s`` and the store never
+    counts the loss.
+    """
+    from services.acquire.service import StoreWatch, linger
+    from shared.service import Health
+
+    data = system.folder / "data"
+    system.start("store")
+    wait_for(system.store_ready, 60, "the store")
+    first = _Source(system.hub_endpoint, period_s=0.01).start()
+    wait_for(lambda: len(_indices(data)) >= 400, 60, "the first recorded chunks")
+    first.close()  # acquire killed, its cache with it
+    recorded_end = first.next_index
+    wait_for(lambda: set(_indices(data)) >= set(range(recorded_end)), 60, "all it published")
+    resume = recorded_end + 2000  # where the restarted acquire resumes: the source's end
+    health: list[m.Health] = []
+    hsub = bus.subscribe(system.hub, KEYS["health"].expr(FARM, SCALE, service="store"), m.Health,
+                         lambda k, h: health.append(h))
+    session = bus.open_session(BusSettings(connect=(system.hub_endpoint,), listen=("tcp/127.0.0.1:0",)))
+    pub = bus.Publisher(session, SAMPLES)  # the restarted acquire's cache: empty
+    stop = threading.Event()
+    watch = StoreWatch(session, KEYS["recorded"].expr(FARM, SCALE), stop, period_s=0.2)
+    acquire_health = Health(session, Settings(), "acquire")
+    try:
+        watch.start()
+        wait_for(lambda: watch.seen, 30, "the store's first answer")
+        assert linger(watch, resume, 60.0, stop, acquire_health) is True
+        wait_for(lambda: any(h.counters.get("samples_lost") for h in health), 30, "the loss in Health")
+    finally:
+        watch.close()
+        hsub.undeclare()
+        pub.undeclare()
+        session.close()
+    assert "samples_unconfirmed" not in acquire_health.counters
+    assert max(h.counters.get("samples_lost", 0) for h in health) == resume - recorded_end
+    assert _store_log_says(system, f"samples {recorded_end} to {resume - 1} of {SAMPLES} are lost")
+    assert _store_log_says(system, f"(acquire published up to {resume})")
+
+
 def test_catch_up_asks_again_until_answered_and_delivers_the_answer_after_its_messages(monkeypatch):
     calls: list[tuple[str, int | None]] = []
     end = bus.ReplayEnd(source="k/@replay/1", held=2, sent=2, first_t_ns=5, first_seq=0)
