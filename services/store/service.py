@@ -561,6 +561,9 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
                 recording=recorder.current.name if recorder.current else ""))
             store_pending()
 
+    def count_missing() -> None:
+        health.counters["samples_missing"] = sum(lg.missing for lg in ledgers.values())
+
     def account_samples(topic: str, data: bytes) -> None:
         try:
             ext = _EXTENT.decode(data)
@@ -575,7 +578,7 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
             log.info("samples %d to %d of %s missing: asking its publishers", hole.start,
                      hole.end - 1, topic)
             ledger.stamp(catchup.want(bus.replay_key(topic), since))
-        health.counters["samples_missing"] = sum(lg.missing for lg in ledgers.values())
+        count_missing()
 
     claims: dict[str, tuple[int, int]] = {}  # topic -> (published end, recorded end) last seen
 
@@ -598,7 +601,7 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         log.info("samples %d to %d of %s missing (acquire published up to %d): asking its "
                  "publishers", hole.start, hole.end - 1, p.topic, p.end)
         ledger.stamp(catchup.want(bus.replay_key(p.topic), since))
-        health.counters["samples_missing"] = sum(lg.missing for lg in ledgers.values())
+        count_missing()
 
     def answered(a: _Answered) -> None:
         topic = bus.replay_topic(a.key)
@@ -616,7 +619,7 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
                       "is from t_ns %d); acquire was down then, or they left its cache", start,
                       end - 1, topic, oldest)
             health.set("degraded", f"{end - start} samples of {topic} lost")
-        health.counters["samples_missing"] = sum(lg.missing for lg in ledgers.values())
+        count_missing()
 
     pending: list[Weighing] = []
     db_failing = False
