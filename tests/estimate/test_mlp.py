@@ -36,6 +36,19 @@ def test_lm_br_effective_parameters_between_zero_and_n():
     assert m.gamma < n_par - 0.5
 
 
+def test_lm_br_on_fewer_crossings_than_weights_does_not_collapse_to_a_constant():
+    # 18 crossings, 21 weights (1-5-1 on two inputs): gamma starts at 21 > 18, and beta = (n -
+    # gamma) / 2 E_D went to ~0, so alpha shrank every start but a few to the constant network
+    # (gamma 0, predicting the mean weight) -- as `walkweigh train` did on 2 groups of 12 cows
+    rng = np.random.default_rng(4)
+    w = rng.uniform(520, 760, 18)
+    x = np.c_[w * 1.04 + rng.normal(0, 3, 18), w * 0.95 + rng.normal(0, 3, 18)]
+    for seed in range(10):
+        m = train_mlp(x, w, "lm-br", seed=seed, restarts=1)
+        assert m.gamma > 1.0, seed
+        assert m.residual_sd < 0.2 * w.std(), seed
+
+
 def test_save_load_round_trips_exactly(tmp_path):
     x, y = _smooth(30, 3)
     m = train_mlp(x, y, "lm-br", features=("a", "b"))
