@@ -102,6 +102,11 @@ like the cow:
   it (a pair of legs never weighs more than the cow: the reference is too low), or more than
   ``weight_tol_rel`` below it on two lone passes in a row that agree (she lost weight, as at
   calving; once could be her front legs before she backed off); her weighings mend it;
+- whatever chose it, a lone pass's plateau must not step inside: when a cow that follows (or
+  led) her unread swaps a pair of legs for hers within a stride, no transient marks it and
+  "1+1" weighs like one cow, so the plateau runs on into the other cow's stages; when the
+  halves of any stretch a crowd would keep inside it differ by more than ``lone_step_ratio``
+  times the halves tolerance, "unweighable" (``_step_inside``);
 - where the antenna reads is learned (``read_phase``): on each episode leader with a
   reference, her read's place between her step-on (the load comes on) and her hind-on (it
   first weighs like her), a phase that does not depend on her pace. When it is near 0 (the
@@ -288,6 +293,13 @@ class SegmenterParams:
         The learned swing over those references scales both tolerances when it exceeds
         ``swing_scale_min`` (below, the scatter of a median of a few passes), up to
         ``swing_scale_max``; 1 <= min <= max.
+    lone_step_ratio : float
+        A lone pass's plateau is refused when the halves of a stretch a crowd would keep
+        (``min_alone_s - 2 * edge_guard_s``) anywhere inside it differ by more than this
+        many times the halves tolerance for such a stretch (``plateau_tolerances``): a stage
+        change no transient marked, as when a cow that followed or led her unread swapped a
+        pair of legs for hers. Her own "2" stays within about 1.3 times that (the 99th
+        percentile of lone passes, development seeds 1-40, both physics), > 1, or 0 = off.
     crowd_tol_rel : float
         When another cow shared the platform, the published interval must weigh within this
         fraction of her reference weight (a tighter bar than ``weight_tol_rel``, which picks
@@ -342,6 +354,7 @@ class SegmenterParams:
     lone_flat_ref: float = 0.062
     swing_scale_min: float = 1.2
     swing_scale_max: float = 2.0
+    lone_step_ratio: float = 3.0
     weigh_unread: bool = True
 
     def __post_init__(self) -> None:
@@ -421,6 +434,9 @@ class SegmenterParams:
                 f"detector_window_s={self.detector_s}")
         non_negative("swing_ratio")
         non_negative("swing_floor_rel")
+        non_negative("lone_step_ratio")
+        if 0 < self.lone_step_ratio <= 1:
+            raise ValueError(f"lone_step_ratio must be > 1 or 0 (off), got {self.lone_step_ratio!r}")
         if 0 < self.swing_ratio <= 1:
             raise ValueError(f"swing_ratio must be > 1 or 0 (off), got {self.swing_ratio!r}")
         if not 0 < self.swing_unique_rel < 1:
@@ -1641,12 +1657,25 @@ class Segmenter:
             # still refused in a crowd: look for her "2" as the one still stretch that
             # weighs like her, with no transient at all
             d = self._still_stage(ep, b, right_kind, ref, read_at, d) or d
+        weighed_as_ref = d[0] is not None
         if (d[0] is None and ref is not None and not d[3]
                 and d[1].startswith("no subsection")):
             d4 = self._unmatched_lone(ep, b, right_kind, ref, read_at, d)
             if d4 is not None:
                 d, ref = d4, None  # her reference is off: labelled as with none
-        elif d[0] is not None and ep.sec_tag is not None:
+        if d[0] is not None and not d[3] and self.params.lone_step_ratio > 0:
+            # A lone pass's plateau runs from her hind-on to her front-off; but a cow that
+            # follows (or led) her unread can swap her front pair for her neighbour's within a
+            # stride, so no transient marks it, and "1+1" weighs like one cow: the plateau
+            # then holds two cows' stages, one of them swinging hard (two straddling cows).
+            # Her own "2" is as steady as the crowd's kept stretch everywhere along it.
+            step = self._step_inside(ep, d[0])
+            if step is not None and step > self.params.lone_step_ratio:
+                d = (None, d[1] + f"; but a {self._swing_window() / self.params.rate_hz:.1f} s "
+                     f"stretch inside it steps by {step:.1f} x the halves tolerance (> "
+                     f"lone_step_ratio {self.params.lone_step_ratio:g}): a stage no transient "
+                     "marked, not weighed", *d[2:])
+        if weighed_as_ref and d[0] is not None and ep.sec_tag is not None:
             self._lone_below_kg.pop(ep.sec_tag, None)  # weighed as she weighs: no loss to confirm
         chosen, reason, mine, crowded, b_cut, plateau_s, peaks = d
         follower = None
@@ -1909,20 +1938,43 @@ class Segmenter:
         """
         if self.params.swing_learn_n <= 0:
             return
+        sw = self._window_swings(ep, chosen)
+        if sw is not None:
+            split, flat = sw
+            self._lone_swing.append((float(np.percentile(split, 90)), float(np.percentile(flat, 90))))
+
+    def _window_swings(self, ep: _Episode, sub: Subsection) -> tuple[np.ndarray, np.ndarray] | None:
+        """How the load swings over every stretch a crowd would keep in ``sub``'s core.
+
+        Over every stretch of ``min_alone_s - 2 * edge_guard_s``, a tenth of that length
+        apart: the difference of its halves' means and its largest departure from its
+        median, as fractions of its mean (of its median). ``None`` when the core is shorter,
+        holds a non-finite sample or a level that is not positive.
+        """
         n = self._swing_window()
-        f = np.array(self._f[chosen.core_start - self._base : chosen.core_end - self._base])
+        f = np.array(self._f[sub.core_start - self._base : sub.core_end - self._base])
         f -= ep.zero_kg
         if f.size < n or not np.isfinite(f).all():
-            return
+            return None
         w = np.lib.stride_tricks.sliding_window_view(f, n)[:: max(1, n // 10)]
         level = np.abs(w.mean(axis=1))
-        if not np.all(level > 0):
-            return
+        med = np.median(w, axis=1)
+        if not (np.all(level > 0) and np.all(med != 0)):
+            return None
         h = n // 2
         split = np.abs(w[:, :h].mean(axis=1) - w[:, n - h:].mean(axis=1)) / level
-        med = np.median(w, axis=1)
         flat = np.max(np.abs(w - med[:, None]), axis=1) / np.abs(med)
-        self._lone_swing.append((float(np.percentile(split, 90)), float(np.percentile(flat, 90))))
+        return split, flat
+
+    def _step_inside(self, ep: _Episode, sub: Subsection) -> float | None:
+        """The largest step inside a lone pass's plateau, over the halves tolerance.
+
+        The halves of each stretch a crowd would keep in ``sub``'s core (see
+        :meth:`_window_swings`), their largest difference over ``plateau_tolerances``'s
+        halves tolerance for such a stretch; ``None`` when it cannot be measured.
+        """
+        sw = self._window_swings(ep, sub)
+        return None if sw is None else float(sw[0].max()) / self.plateau_tolerances()[0]
 
     def learned(self) -> dict[str, float | int | bool | None]:
         """What the segmenter has learned of this scale and herd, for the technician.
