@@ -258,7 +258,7 @@ def _train_lm_br(
         alpha = gamma / (2.0 * max(e_w, 1e-12))
         # gamma starts at every weight (alpha = 0): with no more crossings than weights,
         # n - gamma would take beta to ~0 and alpha would shrink the net to a constant
-        # (gamma -> 0), a collapse seen on 20 crossings; so beta is never set below
+        # (gamma -> 0), a collapse seen on 17 crossings; so beta is never set below
         # 1 / (2 E_D), the noise the fit leaves (at convergence gamma < n and this is inert)
         beta = (n - min(gamma, n - 1.0)) / (2.0 * max(e_d, 1e-12))
         if mu > 1e10:  # step 5: converged (no further decrease possible)
