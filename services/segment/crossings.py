@@ -54,7 +54,9 @@ like the cow:
   except behind another cow when that load is the only stage between them (her hind pair on,
   the previous cow's hind pair off: "1+1" - "1+2" - "2", §5.2; a change of cow takes two
   pairs off and two on); so do, under one read, two full-weight plateaus with a one-pair
-  stage between them (a lone cow walks "1" - "2" - "1");
+  stage between them (a lone cow walks "1" - "2" - "1"), unless she came onto an empty
+  platform with only her front pair on before her read and the antenna reads after the
+  step-on: the first is then her "2" and the second a cow that followed her unread;
 - no reference weight: a lone pass takes its highest long plateau; a crowded one is not
   weighed ("unweighable", with the reason) rather than guessed;
 - no acceptable subsection: "unweighable", empty samples, the reason names the closest one;
@@ -1417,6 +1419,8 @@ class Segmenter:
             subs, _, _ = self._subsections(ep, lo, hi, lo_kind, hi_kind, [*forced, b_mine],
                                            merge, swing)
         mine = [s for s in subs if ep.sec_cut <= (s.start + s.end) // 2 < b_mine]
+        first_on = (ref is not None and read_at is not None and not near
+                    and self._first_on(ep, mine, ref, read_at))
         if read_at is not None:
             # the antenna is near mid-platform and the hind hooves are a body length behind
             # the ear: when her tag is read her hind legs are not on yet, so she cannot be
@@ -1425,7 +1429,8 @@ class Segmenter:
             mine = [self._clip_core(ep, sub, read_at + self._guard) for sub in mine]
         crowded = ep.n_reads >= 2
         chosen, reason = self._choose(mine, ref, crowded, follows=ep.sec_left == "tag",
-                                      stillness=self._stillest if swing else None)
+                                      stillness=self._stillest if swing else None,
+                                      first_on=first_on)
         unseen_step_on = crowded and b_cut == b and hind_on is not None
         if chosen is None and unseen_step_on and ref is not None:
             chosen, reason = self._after_hind_on(ep, mine, hind_on, a if read_at is None else read_at,
@@ -1823,13 +1828,24 @@ class Segmenter:
                 ended = f.end
         if ended is None or (chosen is not None and chosen.core_end > c.start):
             return None
-        first_on = ep.sec_cut == ep.start and ep.left == "empty" and all(
-            s.mean_kg < _ONE_PAIR_MAX * ref for s in mine if s.start < read_at and math.isfinite(s.mean_kg))
+        first_on = self._first_on(ep, mine, ref, read_at)
         if chosen is None and not first_on and abs(c.mean_kg - ref) <= p.weight_tol_rel * ref:
             return None
         first = c.core_end - max(1, self.cost.min_len - 2 * self._guard)
         kept = self._clip_core(ep, c, first)
         return (kept, ended) if self._halves_agree(ep, kept) else None
+
+    @staticmethod
+    def _first_on(ep: _Episode, mine: list[Subsection], ref: float, read_at: int) -> bool:
+        """True if the section's cow came onto an empty platform first.
+
+        The section is the episode's first, and every subsection that starts before her read
+        weighs less than ``_ONE_PAIR_MAX`` of her reference ``ref``: before her read only her
+        front pair was on (no unread cow stood there before her).
+        """
+        return ep.sec_cut == ep.start and ep.left == "empty" and all(
+            s.mean_kg < _ONE_PAIR_MAX * ref for s in mine
+            if s.start < read_at and math.isfinite(s.mean_kg))
 
     def _unread_leader(self, ep: _Episode, ref: float, read_at: int, b: int,
                        right_kind: str) -> tuple[Subsection, int] | None:
@@ -2326,8 +2342,8 @@ class Segmenter:
         return subs, raw_peaks, level
 
     def _choose(self, mine: list[Subsection], ref: float | None, crowded: bool,
-                follows: bool = False, stillness: Callable[[Subsection], float] | None = None
-                ) -> tuple[Subsection | None, str]:
+                follows: bool = False, stillness: Callable[[Subsection], float] | None = None,
+                first_on: bool = False) -> tuple[Subsection | None, str]:
         """The subsection that is her "2", or ``None`` and why (the cost and §5.2's rules).
 
         ``stillness`` (the swing search, see ``_close``): the acceptable stretch that weighs
@@ -2335,6 +2351,12 @@ class Segmenter:
         ``swing_unique_rel`` of it, the one whose stillest ``min_alone_s`` swings at least
         ``swing_ratio`` times less than any other (she stands alone there, the others
         straddle an edge), else none.
+
+        ``first_on`` (see :meth:`_first_on`): she came onto an empty platform and only her
+        front pair was on before her read, with the antenna after the step-on. Of two
+        full-weight plateaus with one pair of legs between, the first is then hers (her front
+        pair, then her "2"; the second is a cow that followed her unread), if it weighs
+        like her.
         """
         p = self.params
         verdicts = [(s, *self.cost.judge(s, ref)) for s in mine]
@@ -2357,6 +2379,11 @@ class Segmenter:
                           "cows (missed tag read?); not weighed rather than risk the wrong cow")
         if not crowded and self._two_full_plateaus(mine, ref if ref is not None
                                                    else max(s.mean_kg for s in ok)):
+            first = next((s for s in mine if self._full(s, ref)), None) if first_on else None
+            if first is not None and first is ok[0]:
+                return first, ("first of two full-weight plateaus with one pair of legs between "
+                               "them: she came on first (only her front pair before her read), "
+                               "the second is a cow that followed her unread")
             return None, ("one tag read but two full-weight plateaus with one pair of legs "
                           "between them: a lone cow has one \"2\" stage, so a second cow "
                           "crossed (missed tag read?); not weighed rather than risk the "
@@ -2423,8 +2450,7 @@ class Segmenter:
         for s in mine:
             if not math.isfinite(s.mean_kg):
                 continue
-            full = (s.mean_kg >= 0.85 * level
-                    and s.core_end - s.core_start >= self.cost.min_len // 2)
+            full = self._full(s, level)
             if full and state == 2:
                 return True
             if full:
@@ -2432,6 +2458,10 @@ class Segmenter:
             elif state == 1 and s.mean_kg < 0.75 * level:
                 state = 2
         return False
+
+    def _full(self, s: Subsection, level: float) -> bool:
+        """True if ``s`` weighs like a whole cow of ``level`` kg (see :meth:`_two_full_plateaus`)."""
+        return bool(s.mean_kg >= 0.85 * level and s.core_end - s.core_start >= self.cost.min_len // 2)
 
     @staticmethod
     def _overlap_between(mine: list[Subsection], ok: list[Subsection], follows: bool) -> bool:
