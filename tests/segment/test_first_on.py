@@ -15,14 +15,10 @@ from services.evaluation import ALT_PHYSICS, _segment, protocol_references
 from services.segment.crossings import Segmenter
 from shared.config import Settings
 from tests.estimate.test_crowd_uncertainty import _session
+from tests.segment.test_still_stage import _mine
 from tests.segment.test_unread import _in_alone
 
 FIRST_ON = "she came on first"
-
-
-def _mine(out, cow):
-    (c,) = [c for c in out if c.tag == cow.tag]
-    return c
 
 
 def test_the_first_of_two_plateaus_is_hers_when_she_came_on_first(monkeypatch):

@@ -17,12 +17,8 @@ from services.estimate.core import DEFAULT_METHOD
 from services.estimate.weigh import weigh
 from services.segment.crossings import Segmenter, SegmenterParams
 from tests.estimate.test_crowd_uncertainty import _session
+from tests.segment.test_still_stage import _mine
 from tests.segment.test_unread import _in_alone
-
-
-def _mine(out, cow):
-    (c,) = [c for c in out if c.tag == cow.tag]
-    return c
 
 
 @pytest.mark.parametrize("seed, group, rep", [(34, 8, 2), (23, 0, 1)])
