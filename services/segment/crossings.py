@@ -115,7 +115,10 @@ like the cow:
   thesis's antenna: cows "identified the time they stepped on the scale with front legs",
   §4.1) the next cow's read marks her step-on: a rise well before that read is this cow's own
   hind-on, and when no rise shows the step-on, this cow's stretch ends
-  ``read_step_on_margin_s`` before the read;
+  ``read_step_on_margin_s`` before the read. When it is near 1/2 (``mid_read_phase_tol``)
+  and a crowded cow's plateau runs past the next cow's read with no transient between, so
+  that neither end of her "2" was seen, her alone stage is centred between her read and the
+  next cow's: the crowd's ``min_alone_s`` there is kept;
 - a cow whose read was missed is weighed without a tag (``weigh_unread``) when the load
   shows her inside the section of a read cow with a reference: an *unread follower* (the
   read cow's section runs to the empty platform) whose "2" is the last full-weight plateau,
@@ -302,6 +305,11 @@ class SegmenterParams:
         change no transient marked, as when a cow that followed or led her unread swapped a
         pair of legs for hers. Her own "2" stays within about 1.3 times that (the 99th
         percentile of lone passes, development seeds 1-40, both physics), > 1, or 0 = off.
+    mid_read_phase_tol : float
+        A crowded cow's plateau that runs past the next cow's read with no transient between
+        (neither end of her "2" seen) is weighed on the crowd's ``min_alone_s`` centred
+        between her read and the next cow's when the learned read phase is within this of
+        1/2 (see :meth:`Segmenter._between_reads`), in [0, 0.5); 0 = off.
     crowd_tol_rel : float
         When another cow shared the platform, the published interval must weigh within this
         fraction of her reference weight (a tighter bar than ``weight_tol_rel``, which picks
@@ -357,6 +365,7 @@ class SegmenterParams:
     swing_scale_min: float = 1.2
     swing_scale_max: float = 2.0
     lone_step_ratio: float = 3.0
+    mid_read_phase_tol: float = 0.2
     weigh_unread: bool = True
 
     def __post_init__(self) -> None:
@@ -439,6 +448,9 @@ class SegmenterParams:
         non_negative("lone_step_ratio")
         if 0 < self.lone_step_ratio <= 1:
             raise ValueError(f"lone_step_ratio must be > 1 or 0 (off), got {self.lone_step_ratio!r}")
+        if not (isinstance(self.mid_read_phase_tol, (int, float))
+                and 0 <= self.mid_read_phase_tol < 0.5):
+            raise ValueError(f"mid_read_phase_tol must be in [0, 0.5), got {self.mid_read_phase_tol!r}")
         if 0 < self.swing_ratio <= 1:
             raise ValueError(f"swing_ratio must be > 1 or 0 (off), got {self.swing_ratio!r}")
         if not 0 < self.swing_unique_rel < 1:
@@ -1465,7 +1477,17 @@ class Segmenter:
             # make as many), so only the last min_alone_s, less the edge guard at both
             # ends, is trusted.
             first = chosen.core_end - max(1, self.cost.min_len - 2 * self._guard)
-            if right_kind == "tag" and chosen.end > b:
+            mid = (self._between_reads(chosen, ep.sec_read, b)
+                   if right_kind == "tag" and chosen.end > b else None)
+            if mid is not None:
+                # how long she stood alone is not known (the plateau holds the neighbours'
+                # "1+1" on both sides): not "long", and judged on the stretch kept
+                chosen, stood_from = self._recore(ep, mid), None
+                plateau_s = (chosen.core_end - chosen.core_start) / self.params.rate_hz
+                reason += ("; it runs past the next cow's read with no transient between "
+                           "(neither end of her alone stage seen): the min_alone_s-long "
+                           "stretch centred between her read and the next cow's kept")
+            elif right_kind == "tag" and chosen.end > b:
                 # the rule trusts the right end, but no transient separates it from the
                 # next cow's read, when she is on for sure: the end of "2" was not seen
                 chosen, reason = None, (reason + "; but it runs past the next cow's read "
@@ -1763,6 +1785,28 @@ class Segmenter:
         self._published += 1
         self.n_unread += 1
         return c
+
+    def _between_reads(self, chosen: Subsection, read_at: int | None, b: int) -> Subsection | None:
+        """The crowd's stretch centred between her read and the next cow's (``b``), or ``None``.
+
+        For a crowded plateau that runs past the next cow's read with no transient between:
+        neither end of her "2" was seen. With her step-on at ``s``, her hind-on ``H`` later and
+        the read phase ``phi`` (:meth:`read_phase`), her read is at ``s + phi H`` and her alone
+        stage runs from her hind-on ``s + H`` to the next cow's step-on ``s'``, whose read is
+        at ``s' + phi H'``. The reads' middle is the alone stage's middle when ``phi = 1/2``
+        (and off by ``(1/2 - phi) H`` for a next cow at her pace, ``H' = H``), so the rule
+        needs a learned phase within ``mid_read_phase_tol`` of 1/2 and the stretch inside
+        the chosen core and before the next read. The last checks still judge it.
+        """
+        tol = self.params.mid_read_phase_tol
+        phase = self.read_phase()
+        if tol <= 0 or phase is None or abs(phase - 0.5) > tol or read_at is None:
+            return None
+        keep = max(1, self.cost.min_len - 2 * self._guard)
+        s0 = (read_at + b) // 2 - keep // 2
+        if s0 < chosen.core_start or s0 + keep > min(chosen.core_end, b):
+            return None
+        return replace(chosen, core_start=s0, core_end=s0 + keep)
 
     def _halves(self, ep: _Episode, s: int, e: int) -> tuple[float, float] | None:
         """Mean filtered load of the two halves of ``[s, e)``, kg; ``None`` if one is empty."""

@@ -26,7 +26,9 @@ def test_slow_crowd_cows_are_weighed_on_the_still_stretch_of_their_alone_stage(m
     # Development session 1001: five slow cows (0.24-0.36 m/s) in one unbroken crowd. Their
     # overlap stages swing by about 100 kg, each "2" is still. Cows 1 and 2 (alone 3.6 and
     # 3.0 s) were refused: no transient bounds their "2", and the swing cuts left a stretch
-    # reaching into an overlap stage.
+    # reaching into an overlap stage. (Cow 1's plateau also runs past cow 2's read: the
+    # between-reads rule, tests/segment/test_between_reads.py, would weigh her first; off here.)
+    monkeypatch.setattr(Segmenter, "_between_reads", lambda *args: None)
     s, out = _session(1, 0, 1)
     for k in (1, 2):
         cow = s.cows[k]
