@@ -118,7 +118,10 @@ like the cow:
   ``read_step_on_margin_s`` before the read. When it is near 1/2 (``mid_read_phase_tol``)
   and a crowded cow's plateau runs past the next cow's read with no transient between, so
   that neither end of her "2" was seen, her alone stage is centred between her read and the
-  next cow's: the crowd's ``min_alone_s`` there is kept;
+  next cow's: the crowd's ``min_alone_s`` there is kept. A crowded pass every other rule
+  refused gets the same stretch as a last look when it lies inside a plateau that weighs like
+  her and stays within ``between_reads_flat_ratio`` times the flatness tolerance of its median
+  (no rule above saw her "2", so the load itself must show one stage there);
 - a cow whose read was missed is weighed without a tag (``weigh_unread``) when the load
   shows her inside the section of a read cow with a reference: an *unread follower* (the
   read cow's section runs to the empty platform) whose "2" is the last full-weight plateau,
@@ -310,6 +313,11 @@ class SegmenterParams:
         (neither end of her "2" seen) is weighed on the crowd's ``min_alone_s`` centred
         between her read and the next cow's when the learned read phase is within this of
         1/2 (see :meth:`Segmenter._between_reads`), in [0, 0.5); 0 = off.
+    between_reads_flat_ratio : float
+        A crowded pass every other rule refused is weighed on that stretch when it lies
+        inside the core of a subsection weighing within ``weight_tol_rel`` of her reference
+        and the load on it stays within this many times the flatness tolerance
+        (``plateau_tolerances``) of its median, > 0 (see :meth:`Segmenter._last_between_reads`).
     crowd_tol_rel : float
         When another cow shared the platform, the published interval must weigh within this
         fraction of her reference weight (a tighter bar than ``weight_tol_rel``, which picks
@@ -366,6 +374,7 @@ class SegmenterParams:
     swing_scale_max: float = 2.0
     lone_step_ratio: float = 3.0
     mid_read_phase_tol: float = 0.2
+    between_reads_flat_ratio: float = 1.5
     weigh_unread: bool = True
 
     def __post_init__(self) -> None:
@@ -381,7 +390,8 @@ class SegmenterParams:
 
         for name in ("rate_hz", "min_alone_s", "empty_threshold_kg", "empty_hold_s",
                      "filter_window_s", "long_crossing_s", "zero_tau_s", "trace_max_s",
-                     "expected_read_gap_rel", "lone_split_ref", "lone_flat_ref"):
+                     "expected_read_gap_rel", "lone_split_ref", "lone_flat_ref",
+                     "between_reads_flat_ratio"):
             positive(name)
         for name in ("edge_guard_s", "tag_lateness_s", "tag_early_s", "max_bridge_s",
                      "start_zero_s", "read_step_on_margin_s"):
@@ -1684,6 +1694,8 @@ class Segmenter:
             # still refused in a crowd: look for her "2" as the one still stretch that
             # weighs like her, with no transient at all
             d = self._still_stage(ep, b, right_kind, ref, read_at, d) or d
+        if d[0] is None and ref is not None and d[3] and right_kind == "tag":
+            d = self._last_between_reads(ep, b, ref, read_at, d) or d
         weighed_as_ref = d[0] is not None
         if (d[0] is None and ref is not None and not d[3]
                 and d[1].startswith("no subsection")):
@@ -1807,6 +1819,45 @@ class Segmenter:
         if s0 < chosen.core_start or s0 + keep > min(chosen.core_end, b):
             return None
         return replace(chosen, core_start=s0, core_end=s0 + keep)
+
+    def _last_between_reads(self, ep: _Episode, b: int, ref: float, read_at: int | None,
+                            d: tuple) -> tuple | None:
+        """A refused crowded pass weighed between her read and the next cow's; ``None``: refused.
+
+        The last look at a crowded section that ends at the next cow's read (``b``) and that
+        every rule above refused (``d``): with the antenna at about half the step-on-to-hind-on
+        phase, her alone stage is centred between the two reads (see :meth:`_between_reads`),
+        whichever transients were seen. The stretch there is taken when it lies inside the
+        core of one of her subsections (``d[2]``, clipped at her read) that weighs within
+        ``weight_tol_rel`` of ``ref``, when the load on it stays within
+        ``between_reads_flat_ratio`` times the flatness tolerance of its median (no rule
+        above found her "2", so the load must show one stage there), and when it passes the
+        last checks of ``_verify`` as a crowd's stretch whose ends no transient marks. Never
+        when two plateaus that weigh like her are separated by two cows' legs: the section
+        then holds two cows (a read was missed), and the middle of it may be the unread one.
+        Returns the decision as ``_decide`` does.
+        """
+        p = self.params
+        ok = [sub for sub in d[2] if self.cost.judge(sub, ref)[0]]
+        if len(ok) >= 2 and self._overlap_between(d[2], ok, ep.sec_left == "tag"):
+            return None
+        for sub in d[2]:
+            if not abs(sub.mean_kg - ref) <= p.weight_tol_rel * ref:
+                continue
+            mid = self._between_reads(sub, read_at, b)
+            if mid is None:
+                continue
+            mid = self._recore(ep, mid)
+            if not self._flat(ep, mid, p.between_reads_flat_ratio):
+                continue
+            reason = (d[1] + "; last look: the min_alone_s-long stretch centred between her read "
+                      "and the next cow's lies in a stage that weighs like her")
+            chosen, reason = self._verify(ep, mid, ep.sec_start, b, "tag", ref, reason,
+                                          shared=True)
+            if chosen is not None:
+                plateau_s = (chosen.core_end - chosen.core_start) / p.rate_hz
+                return (chosen, reason, *d[2:5], plateau_s, d[6])
+        return None
 
     def _halves(self, ep: _Episode, s: int, e: int) -> tuple[float, float] | None:
         """Mean filtered load of the two halves of ``[s, e)``, kg; ``None`` if one is empty."""
@@ -2266,17 +2317,18 @@ class Segmenter:
             return math.inf
         return float(window_std(f, n).min())
 
-    def _flat(self, ep: _Episode, sub: Subsection) -> bool:
+    def _flat(self, ep: _Episode, sub: Subsection, ratio: float = 1.0) -> bool:
         """True if the filtered load on ``sub``'s core never leaves ``plateau_tol_rel`` of its median.
 
-        One stage throughout: no pair of legs stepping on or off at either end.
+        One stage throughout: no pair of legs stepping on or off at either end. The
+        tolerance is the learned one (``plateau_tolerances``), times ``ratio``.
         """
         f = np.array(self._f[sub.core_start - self._base : sub.core_end - self._base])
         f = f[np.isfinite(f)] - ep.zero_kg
         if not f.size:
             return False
         med = float(np.median(f))
-        return bool(np.all(np.abs(f - med) <= self.plateau_tolerances()[1] * abs(med)))
+        return bool(np.all(np.abs(f - med) <= ratio * self.plateau_tolerances()[1] * abs(med)))
 
     def _clip_core(self, ep: _Episode, sub: Subsection, first: int) -> Subsection:
         """``sub`` with its core starting no earlier than ``first`` (mean and std redone)."""

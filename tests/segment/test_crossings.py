@@ -949,7 +949,9 @@ def test_a_herd_that_swings_more_alone_is_judged_by_its_own_lone_passes(session,
     args = (session, session // 1000, (session % 1000) // 10, geo)
     s, out = _sim_crossings(*args)
     _assert_weighed_in_her_alone_stage(s, out, s.cows[cow_index])
-    _, off = _sim_crossings(*args, swing_learn_n=0)
+    # (without the learning, the between-reads last look weighs cow 4 of 4020, inside her
+    # alone stage; off here, so that the learning alone decides)
+    _, off = _sim_crossings(*args, swing_learn_n=0, mid_read_phase_tol=0)
     (c,) = [c for c in off if c.tag == s.cows[cow_index].tag]
     assert c.status == "unweighable" and "5%" in c.reason, c.reason
 
@@ -1036,7 +1038,9 @@ def test_a_segmenter_that_learned_the_herd_weighs_the_first_cow_a_new_one_refuse
     from services.acquire.simulator import SimParams, make_herd, simulate_session
 
     geo = SimParams(front_share=0.6)
-    s, cold = _sim_crossings(1001, 1, 0, geo)
+    # (the between-reads last look weighs her in her alone stage even so; off here, so that
+    # what was learned alone decides)
+    s, cold = _sim_crossings(1001, 1, 0, geo, mid_read_phase_tol=0)
     cow = s.cows[0]
     (c,) = [c for c in cold if c.tag == cow.tag]
     assert c.status == "unweighable" and "halves" in c.reason, c.reason
@@ -1104,8 +1108,10 @@ def test_slow_crowd_alone_stage_is_found_where_the_swing_stops(session, cow_inde
     s, out = _sim_crossings(session, session // 1000, (session % 1000) // 10)
     cow = s.cows[cow_index]
     _assert_weighed_in_her_alone_stage(s, out, cow, "swing")
-    # without the swing search the same pass is refused (the rule is what weighs her)
-    _, off = _sim_crossings(session, session // 1000, (session % 1000) // 10, swing_ratio=0)
+    # without the swing search the same pass is refused (the rule is what weighs her; the
+    # between-reads last look, off here, weighs cow 1 of 15022 in her alone stage too)
+    _, off = _sim_crossings(session, session // 1000, (session % 1000) // 10, swing_ratio=0,
+                            mid_read_phase_tol=0)
     (c0,) = [c for c in off if c.tag == cow.tag]
     assert c0.status == "unweighable", c0.reason
 
@@ -1139,9 +1145,13 @@ def test_a_crowded_stretch_far_from_her_reference_is_not_weighed(session, tag_en
     (before,) = [c for c in loose if c.tag == cow.tag]
     assert before.status != "unweighable" and before.crowded  # the situation
     assert abs(before.samples_kg.mean() / cow.weight_kg - 1) > 0.09
-    _, out = _sim_crossings(session, herd_seed, group)
+    # (the between-reads last look, off here, weighs the cow of 11060 inside her alone stage)
+    _, out = _sim_crossings(session, herd_seed, group, mid_read_phase_tol=0)
     (c,) = [c for c in out if c.tag == cow.tag]
     assert c.status == "unweighable" and "from her reference" in c.reason, c.reason
+    _, out = _sim_crossings(session, herd_seed, group)
+    (c,) = [c for c in out if c.tag == cow.tag]
+    assert c.status == "unweighable" or abs(c.samples_kg.mean() / cow.weight_kg - 1) < 0.01
 
 
 

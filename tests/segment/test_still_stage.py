@@ -42,11 +42,12 @@ def test_slow_crowd_cows_are_weighed_on_the_still_stretch_of_their_alone_stage(m
         assert _mine(out, s.cows[k]).status == "unweighable"
 
 
-def test_a_cow_whose_overlap_stage_is_as_still_as_her_alone_stage_is_not_weighed():
+def test_a_cow_whose_overlap_stage_is_as_still_as_her_alone_stage_is_not_weighed_there(monkeypatch):
     # Development session 5050, cow 1 (562 kg, 0.31 m/s, alone 16.4-19.2 s): the "1+1" before
     # her "2" (the previous cow's hind pair and her front pair, 600 kg) weighs within 10 % of
-    # her reference and is as still as her "2": which one is hers is not known. Taking the
-    # stillest would weigh her 7 % heavy.
+    # her reference and is as still as her "2": which one is hers the still-stage look cannot
+    # tell. Taking the stillest would weigh her 7 % heavy. (The reads can: her "2" lies midway
+    # between her read and the next cow's, where the last look weighs her.)
     s, out = _session(5, 5, 0)
     cow = s.cows[1]
     ref = protocol_references(5, make_herd(5, 54))[cow.tag]
@@ -62,4 +63,9 @@ def test_a_cow_whose_overlap_stage_is_as_still_as_her_alone_stage_is_not_weighed
     j = int(np.argmin(np.where(outside, sd, np.inf)))
     assert sd[j] < 1.5 * sd[inside].min() and mean[j] > 1.05 * cow.weight_kg  # the premise
     c = _mine(out, cow)
-    assert c.status == "unweighable" and "still stage" not in c.reason
+    assert "still stage" not in c.reason
+    # what weighs her is the stretch between her read and the next cow's, inside her "2"
+    assert "last look" in c.reason and _in_alone(c, s, cow), c.reason
+    monkeypatch.setattr(Segmenter, "_last_between_reads", lambda *args: None)
+    s, out = _session(5, 5, 0)
+    assert _mine(out, s.cows[1]).status == "unweighable"  # the still stage did not take the "1+1"
