@@ -1814,7 +1814,7 @@ class Segmenter:
         phase = self.read_phase()
         if tol <= 0 or phase is None or abs(phase - 0.5) > tol or read_at is None:
             return None
-        keep = max(1, self.cost.min_len - 2 * self._guard)
+        keep = self._swing_window()  # what a crowd keeps
         s0 = (read_at + b) // 2 - keep // 2
         if s0 < chosen.core_start or s0 + keep > min(chosen.core_end, b):
             return None
