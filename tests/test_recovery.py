@@ -110,6 +110,49 @@ def test_a_crossing_found_again_is_recognised_by_its_section():
     assert w.seen("s1", 31 * S, 40 * S) and w.seen("s1", 41 * S, 50 * S)
 
 
+def test_crossings_of_one_section_with_other_tags_are_not_the_same_crossing():
+    # A cow whose read was missed is published with no tag in a read cow's section: after
+    # it when she followed (her section inside the read cow's), before it when she led.
+    w = Weighed()
+    w.add("s", 10 * S, 20 * S, "A", (12 * S, 13 * S))
+    assert not w.seen("s", 16 * S, 20 * S, None, (18 * S, 19 * S))  # a follower, weighed apart
+    assert w.seen("s", 16 * S, 20 * S, None, (12 * S + 10**7, 13 * S))  # her samples again
+    assert w.seen("s", 14 * S, 20 * S, None, (14 * S, 14 * S))  # a partial section, unweighable
+    assert not w.seen("s", 10 * S, 20 * S, "B", (12 * S, 13 * S))  # another cow's tag
+    w.add("s", 30 * S, 35 * S, None, (31 * S, 32 * S))  # a leader, then the read cow
+    assert not w.seen("s", 30 * S, 40 * S, "C", (36 * S, 37 * S))
+    assert not w.seen("s", 30 * S, 40 * S, "C", (30 * S, 30 * S))  # even when unweighable
+    assert w.seen("s", 30 * S, 35 * S, None, (31 * S, 32 * S))
+
+
+@pytest.mark.parametrize("physics", ["default", "alt"])
+def test_every_crossing_of_a_session_with_unread_cows_is_weighed_once(physics):
+    # Development seeds 7 and 9 of the protocol: among their sessions, cows whose read was
+    # missed are published with no tag in read cows' sections (before them, led; after them,
+    # followed). Estimate's rule must weigh each crossing once, and none when all come again.
+    from services.acquire.simulator import SimParams, make_herd, simulate_session
+    from services.evaluation import PHYSICS, _segment, protocol_references
+
+    unread = 0
+    for seed in (7, 9):
+        herd = make_herd(seed, 54)
+        refs = protocol_references(seed, herd)
+        for g in range(9):
+            for rep in range(3):
+                sess = simulate_session(seed * 1000 + g * 10 + rep, n_cows=6, herd=herd[6 * g : 6 * g + 6],
+                                        params=SimParams(rate_hz=100.0, **PHYSICS[physics]))
+                out = _segment(sess, refs, Settings())
+                unread += sum(c.reason.startswith("no tag read: ") for c in out)
+                weighed = Weighed()
+                for c in out:
+                    key = ("s", c.t_on_ns, c.t_off_ns, c.tag, (c.t_start_ns, c.t_end_ns))
+                    assert not weighed.seen(*key), (sess.cows, c.tag, c.reason)
+                    weighed.add(*key)
+                for c in out:
+                    assert weighed.seen("s", c.t_on_ns, c.t_off_ns, c.tag, (c.t_start_ns, c.t_end_ns))
+    assert unread >= 3  # the situation
+
+
 def _segment(events, herd: dict[str, float]) -> list:
     from services.acquire.sources import TagEvent
     from services.segment.stream import SegmentStream
@@ -144,8 +187,9 @@ def test_a_segmenter_restarted_from_a_cache_starting_mid_session_doubles_and_los
             weighed = Weighed()
             kept = []
             for c in [c for c in whole if c.t_off_ns <= t_kill] + again:
-                if not weighed.seen("s", c.t_on_ns, c.t_off_ns):
-                    weighed.add("s", c.t_on_ns, c.t_off_ns)
+                key = ("s", c.t_on_ns, c.t_off_ns, c.tag, (c.t_start_ns, c.t_end_ns))
+                if not weighed.seen(*key):
+                    weighed.add(*key)
                     kept.append(c)
             # one kept crossing per crossing of the session, overlapping it by more than half
             for c in whole:

@@ -1,11 +1,13 @@
 """The estimate service shell: crossings in, weights out.
 
-Each crossing is weighed once. A crossing is known by its scale and its section
-``[t_on_ns, t_off_ns)``: sections of one scale follow each other, so a crossing whose section
-lies mostly (more than half of the shorter one) inside a section already weighed is that
-crossing again (:class:`Weighed`). It comes again when segment restarts and segments what
-acquire still caches (``services/segment/service.py``), also found from a later start (its
-first, partial section) or closed early by a stop (``flush``).
+Each crossing is weighed once. A crossing is known by its scale, its section
+``[t_on_ns, t_off_ns)`` and its tag: sections of one scale follow each other, so a crossing whose
+section lies mostly (more than half of the shorter one) inside a section already weighed, with
+the same tag, is that crossing again (:class:`Weighed`; a cow whose read was missed is published
+in a read cow's section with no tag, and is another crossing unless she weighed the same
+samples). It comes again when segment restarts and segments what acquire still caches
+(``services/segment/service.py``), also found from a later start (its first, partial section)
+or closed early by a stop (``flush``).
 
 A restarted estimate fetches the crossings segment's publisher still caches (5000) and weighs
 those it has not weighed, so the crossings that closed while it was down get their weight.
@@ -57,6 +59,15 @@ def weight_message(c: m.Crossing, method: str, seq: int) -> m.Weight:
 class Weighed:
     """The sections of the crossings weighed, per scale; the oldest forgotten first.
 
+    One section can hold more than one crossing: a cow whose read was missed, found in a read
+    cow's section, is published as a crossing of her own with no tag (before the read cow's
+    when she led her on, after it when she followed her off). Two crossings are the same one
+    when their sections overlap by more than half of the shorter and they carry the same tag,
+    or, one tag being missing (a restart's first, partial section may have lost the read),
+    when they weighed the same samples (their chosen intervals overlap by more than half of
+    the shorter) or the later one, with no tag, weighed none (unweighable: it brings nothing
+    new).
+
     Parameters
     ----------
     limit : int
@@ -68,41 +79,62 @@ class Weighed:
             raise ValueError(f"limit must be > 0, got {limit!r}")
         self._limit = limit
         self._starts: dict[str, list[int]] = {}
-        self._ends: dict[str, list[int]] = {}
-        self._order: dict[str, deque[int]] = {}
+        self._entries: dict[str, list[tuple[int, int, str | None, int, int]]] = {}
+        self._order: dict[str, deque[tuple[int, int, str | None, int, int]]] = {}
 
-    def seen(self, scale: str, t_on_ns: int, t_off_ns: int) -> bool:
-        """Whether ``[t_on_ns, t_off_ns)`` on ``scale`` is mostly a section already weighed."""
-        starts, ends = self._starts.get(scale, []), self._ends.get(scale, [])
-        length = max(1, t_off_ns - t_on_ns)
+    def seen(self, scale: str, t_on_ns: int, t_off_ns: int, tag: str | None = None,
+             chosen: tuple[int, int] = (0, 0)) -> bool:
+        """Whether the crossing of section ``[t_on_ns, t_off_ns)`` with ``tag`` and chosen
+        interval ``chosen`` (``t_start_ns``, ``t_end_ns``) on ``scale`` was weighed already."""
+        starts, entries = self._starts.get(scale, []), self._entries.get(scale, [])
         j = bisect.bisect_left(starts, t_off_ns) - 1
         behind = 0
         # Sections follow each other, so their ends grow with their starts; a few more are
         # looked at past the first that ends before this one starts, in case one ran long.
         while j >= 0 and behind < LOOK_BEHIND:
-            overlap = min(ends[j], t_off_ns) - max(starts[j], t_on_ns)
-            if overlap > 0 and 2 * overlap > min(length, max(1, ends[j] - starts[j])):
+            on, off, other, c0, c1 = entries[j]
+            if other == tag:
+                if _mostly(on, off, t_on_ns, t_off_ns):
+                    return True
+            elif (other is None or tag is None) and (
+                    _mostly(c0, c1, *chosen)
+                    or (tag is None and chosen[1] <= chosen[0]
+                        and _mostly(on, off, t_on_ns, t_off_ns))):
                 return True
-            if ends[j] <= t_on_ns:
+            if off <= t_on_ns:
                 behind += 1
             j -= 1
         return False
 
-    def add(self, scale: str, t_on_ns: int, t_off_ns: int) -> None:
-        """Remember the section of a crossing weighed."""
+    def add(self, scale: str, t_on_ns: int, t_off_ns: int, tag: str | None = None,
+            chosen: tuple[int, int] = (0, 0)) -> None:
+        """Remember the section of a crossing weighed (the arguments of :meth:`seen`)."""
         starts = self._starts.setdefault(scale, [])
-        ends = self._ends.setdefault(scale, [])
+        entries = self._entries.setdefault(scale, [])
         order = self._order.setdefault(scale, deque())
+        entry = (int(t_on_ns), int(t_off_ns), tag, int(chosen[0]), int(chosen[1]))
         i = bisect.bisect_right(starts, t_on_ns)
         starts.insert(i, t_on_ns)
-        ends.insert(i, t_off_ns)
-        order.append(t_on_ns)
+        entries.insert(i, entry)
+        order.append(entry)
         if len(order) > self._limit:
-            k = bisect.bisect_left(starts, order.popleft())
-            del starts[k], ends[k]
+            oldest = order.popleft()
+            k = bisect.bisect_left(starts, oldest[0])
+            while entries[k] != oldest:
+                k += 1
+            del starts[k], entries[k]
 
     def __len__(self) -> int:
         return sum(len(s) for s in self._starts.values())
+
+
+def _mostly(a0: int, a1: int, b0: int, b1: int) -> bool:
+    """True if ``[a0, a1)`` and ``[b0, b1)`` overlap by more than half of the shorter one
+    (never for an empty interval)."""
+    if a1 <= a0 or b1 <= b0:
+        return False
+    overlap = min(a1, b1) - max(a0, b0)
+    return overlap > 0 and 2 * overlap > min(a1 - a0, b1 - b0)
 
 
 def main(session, settings: Settings, stop: threading.Event) -> int:
@@ -126,10 +158,11 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
     health.set("ok", f"method {method}")
 
     def weigh_once(c: m.Crossing) -> bool:
-        if weighed.seen(c.scale, c.t_on_ns, c.t_off_ns):
+        key = (c.scale, c.t_on_ns, c.t_off_ns, c.tag, (c.t_start_ns, c.t_end_ns))
+        if weighed.seen(*key):
             health.count("crossings_duplicate")
             return False
-        weighed.add(c.scale, c.t_on_ns, c.t_off_ns)
+        weighed.add(*key)
         w = weight_message(c, method, pub.next_seq())
         pub.put(w)
         health.count("weights_out")
