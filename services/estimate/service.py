@@ -85,7 +85,8 @@ class Weighed:
     def seen(self, scale: str, t_on_ns: int, t_off_ns: int, tag: str | None = None,
              chosen: tuple[int, int] = (0, 0)) -> bool:
         """Whether the crossing of section ``[t_on_ns, t_off_ns)`` with ``tag`` and chosen
-        interval ``chosen`` (``t_start_ns``, ``t_end_ns``) on ``scale`` was weighed already."""
+        interval ``chosen`` (``t_start_ns``, ``t_end_ns``) on ``scale`` was weighed already.
+        """
         starts, entries = self._starts.get(scale, []), self._entries.get(scale, [])
         j = bisect.bisect_left(starts, t_off_ns) - 1
         behind = 0
@@ -130,7 +131,8 @@ class Weighed:
 
 def _mostly(a0: int, a1: int, b0: int, b1: int) -> bool:
     """True if ``[a0, a1)`` and ``[b0, b1)`` overlap by more than half of the shorter one
-    (never for an empty interval)."""
+    (never for an empty interval).
+    """
     if a1 <= a0 or b1 <= b0:
         return False
     overlap = min(a1, b1) - max(a0, b0)

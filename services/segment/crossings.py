@@ -1777,10 +1777,9 @@ class Segmenter:
         if follower is not None:
             out.append(self._unread_crossing(
                 ep, follower[0], self._time(follower[1]), t_off,
-                f"a cow whose read was missed followed {ep.sec_tag}: after a stage that weighs "
-                "like that cow and one of two cows' legs or of one pair, her \"2\" is the last "
-                "full-weight plateau, followed by her hind pair only; the min_alone_s before "
-                "her front pair left kept"))
+                f"a cow whose read was missed followed {ep.sec_tag}: {follower[2]}, her \"2\" "
+                "is the last full-weight plateau, followed by her hind pair only; the "
+                "min_alone_s before her front pair left kept"))
         return out, b_cut
 
     def _unread_crossing(self, ep: _Episode, sub: Subsection, t_on: int, t_off: int,
@@ -1874,7 +1873,8 @@ class Segmenter:
         return h is not None and abs(h[0] - h[1]) <= split * abs(sub.mean_kg)
 
     def _unread_follower(self, ep: _Episode, mine: list[Subsection], ref: float,
-                         chosen: Subsection | None, read_at: int) -> tuple[Subsection, int] | None:
+                         chosen: Subsection | None,
+                         read_at: int) -> tuple[Subsection, int, str] | None:
         """A cow whose read was missed, who followed the section's cow onto the platform.
 
         ``mine``: the section's subsections (it runs to the empty platform), ``ref`` the read
@@ -1882,18 +1882,36 @@ class Segmenter:
         walks "2" - "1" - empty (§5.2); one followed by another cow shows, after a stage that
         weighs like her, a stage of two cows' legs ("2+1", "1+2": more than
         ``_TWO_COWS_MIN`` times the heavier) or of one pair ("1": less than
-        ``_ONE_PAIR_MAX`` of the lighter), and then the follower's "2": the heaviest
-        acceptable plateau after which every stage of at least ``min_alone_s / 2`` weighs
-        less than ``_ONE_PAIR_MAX`` of it, the first of them her hind pair (``_PAIR_SHARE``
-        of her), and she weighs like a cow of the herd (``_HERD_SPAN``). It must not be
-        where the read cow was weighed; when the read cow was not weighed and the follower
-        weighs like her, it could be her own "2" after the previous cow's overlap ("1+1",
-        which weighs like her, "1" of her front pair, "2"), unless she was the first on the
-        platform (before her read only her front pair was on).
+        ``_ONE_PAIR_MAX`` of the lighter), and then the follower's "2": an acceptable
+        plateau after which every stage of at least ``min_alone_s / 2`` weighs less than
+        ``_ONE_PAIR_MAX`` of it, the first of them her hind pair (``_PAIR_SHARE`` of her),
+        and she weighs like a cow of the herd (``_HERD_SPAN``). Of those, the one followed
+        by a single stage, her hind pair leaving last (a "1+2" before her "2" is followed by
+        her "2" too, which can weigh a pair's share of it); else the heaviest. It must not
+        be where the read cow was weighed; when the read cow was not weighed and the
+        follower weighs like her, it could be her own "2" after the previous cow's overlap
+        ("1+1", which weighs like her, "1" of her front pair, "2"), unless she was the first
+        on the platform (before her read only her front pair was on) or a sign below says
+        it is not hers.
+
+        The stage of two cows' legs or of one pair between them can be too short to be a
+        stage of its own, merged into the plateaus around it (two cows alike, or "1+1"
+        weighing like either). Two other signs then say that the last plateau is not the
+        read cow's:
+
+        - *her place in the queue* (as :meth:`_verify` judges the read cow's stretch):
+          behind another cow, the kept stretch starts later than ``expected_read_gap_rel``
+          of the read-to-read gap after her read, where the next cow's read was due;
+        - *a stage no transient marked*: she came onto the empty platform first
+          (:meth:`_first_on`), a stage weighs like her, and a stretch inside the last
+          plateau steps by more than ``lone_step_ratio`` x the halves tolerance
+          (:meth:`_step_inside`): the follower swapped her front pair for the read cow's
+          hind within a stride.
 
         Returns the follower's stretch, the crowd's ``min_alone_s`` before her front pair
-        left (the transient that is sure), and the index where the stage like the read cow
-        ended; ``None`` when the load does not show her so.
+        left (the transient that is sure), the index where the stage like the read cow
+        ended (the start of the last plateau when only a sign above says so), and what
+        showed that she is not the read cow; ``None`` when the load does not show her so.
         """
         p = self.params
         half = self.cost.min_len // 2
@@ -1904,14 +1922,22 @@ class Segmenter:
                                       for s in mine[n + 1:] if s.end - s.start >= half)]
         if not tails:
             return None
-        n = max(tails, key=lambda k: mine[k].mean_kg)
+
+        def after(k: int) -> int | None:  # the next stage of at least min_alone_s / 2
+            return next((j for j in range(k + 1, len(mine)) if mine[j].end - mine[j].start >= half),
+                        None)
+
+        def hers(k: int) -> bool:  # she weighs like a cow of the herd, her hind pair follows
+            j = after(k)
+            return (_HERD_SPAN * ref <= mine[k].mean_kg <= ref / _HERD_SPAN and j is not None
+                    and _PAIR_SHARE[0] * mine[k].mean_kg <= mine[j].mean_kg
+                    <= _PAIR_SHARE[1] * mine[k].mean_kg)
+
+        last = [k for k in tails if hers(k) and after(after(k)) is None]
+        n = max(last or tails, key=lambda k: mine[k].mean_kg)
+        if not hers(n):
+            return None
         c = mine[n]
-        if not _HERD_SPAN * ref <= c.mean_kg <= ref / _HERD_SPAN:
-            return None
-        hind = next((s for s in mine[n + 1:] if s.end - s.start >= half), None)
-        if hind is None or not (_PAIR_SHARE[0] * c.mean_kg <= hind.mean_kg
-                                <= _PAIR_SHARE[1] * c.mean_kg):
-            return None
         ended = None  # the end of the last stage like the read cow with a change of cow after it
         for i, f in enumerate(mine[:n]):
             if not (abs(f.mean_kg - ref) <= p.weight_tol_rel * ref
@@ -1921,14 +1947,29 @@ class Segmenter:
             hi = _TWO_COWS_MIN * max(f.mean_kg, c.mean_kg)
             if any(s.mean_kg < lo or s.mean_kg > hi for s in mine[i + 1:n] if math.isfinite(s.mean_kg)):
                 ended = f.end
+        first = c.core_end - max(1, self.cost.min_len - 2 * self._guard)
+        first_on = self._first_on(ep, mine, ref, read_at)
+        why = "after a stage that weighs like that cow and one of two cows' legs or of one pair"
+        other = self._past_due_read(ep, first)
+        if other and ended is None:
+            why = ("her last plateau's kept stretch starts later after that cow's read than "
+                   "the gap from the previous cow's read to hers allows that cow")
+        elif ended is None and first_on and p.lone_step_ratio > 0 and any(
+                abs(f.mean_kg - ref) <= p.weight_tol_rel * ref
+                and f.core_end - f.core_start >= half for f in mine[: n + 1]):
+            step = self._step_inside(ep, c)
+            other = step is not None and step > p.lone_step_ratio
+            why = (f"that cow came on first, and a stretch inside the last plateau steps by "
+                   f"{step or 0.0:.1f} x the halves tolerance: a change of cow no transient marked")
+        if other and ended is None:
+            ended = c.start  # where she was first seen: the change of cow is inside c
         if ended is None or (chosen is not None and chosen.core_end > c.start):
             return None
-        first_on = self._first_on(ep, mine, ref, read_at)
-        if chosen is None and not first_on and abs(c.mean_kg - ref) <= p.weight_tol_rel * ref:
+        if (chosen is None and not first_on and not other
+                and abs(c.mean_kg - ref) <= p.weight_tol_rel * ref):
             return None
-        first = c.core_end - max(1, self.cost.min_len - 2 * self._guard)
         kept = self._clip_core(ep, c, first)
-        return (kept, ended) if self._halves_agree(ep, kept) else None
+        return (kept, ended, why) if self._halves_agree(ep, kept) else None
 
     @staticmethod
     def _first_on(ep: _Episode, mine: list[Subsection], ref: float, read_at: int) -> bool:
@@ -2237,17 +2278,15 @@ class Segmenter:
         p = self.params
         s, e = chosen.core_start, chosen.core_end
         own = ep.sec_read
-        if own is not None and ep.prev_read is not None and ep.sec_tag is not None:
+        first = s if stood_from is None else stood_from
+        if self._past_due_read(ep, first):
             gap = own - ep.prev_read
-            first = s if stood_from is None else stood_from
-            rel = (p.expected_read_gap_near_rel if self._read_near_step_on()
-                   else p.expected_read_gap_rel)
-            if gap > 0 and first > own + rel * gap:
-                return None, (reason + f"; but it starts {(first - own) / p.rate_hz:.2f} s after her read, "
-                              f"later than {rel:g} x the "
-                              f"{gap / p.rate_hz:.2f} s from the previous cow's read to hers, where "
-                              "the next cow's read was due: that cow's read was missed and this "
-                              "stretch is hers, not weighed")
+            rel = self._read_gap_rel()
+            return None, (reason + f"; but it starts {(first - own) / p.rate_hz:.2f} s after her read, "
+                          f"later than {rel:g} x the "
+                          f"{gap / p.rate_hz:.2f} s from the previous cow's read to hers, where "
+                          "the next cow's read was due: that cow's read was missed and this "
+                          "stretch is hers, not weighed")
         if right_kind == "tag" and own is not None and own > ep.sec_cut:
             rel = p.next_read_margin_rel if step_on_seen else p.unseen_step_on_margin_rel
             margin = int(rel * (own - ep.sec_cut))
@@ -2270,6 +2309,26 @@ class Segmenter:
                           f"{p.crowd_tol_rel:.0%} from her reference {ref:.0f} kg, with another "
                           "cow on the platform: not weighed")
         return chosen, reason
+
+    def _read_gap_rel(self) -> float:
+        """How many read-to-read gaps after her read the next cow's read is due (see
+        :meth:`_verify`).
+        """
+        p = self.params
+        return p.expected_read_gap_near_rel if self._read_near_step_on() else p.expected_read_gap_rel
+
+    def _past_due_read(self, ep: _Episode, first: int) -> bool:
+        """True if a stretch starting at ``first`` starts where the next cow's read was due.
+
+        Behind another cow (a previous read in the episode), later than
+        :meth:`_read_gap_rel` x the gap from the previous cow's read to hers after her read:
+        a next cow whose read was missed stands there, not her (:meth:`_verify`).
+        """
+        own = ep.sec_read
+        if own is None or ep.prev_read is None or ep.sec_tag is None:
+            return False
+        gap = own - ep.prev_read
+        return gap > 0 and first > own + self._read_gap_rel() * gap
 
     def _own_hind_on(self, ep: _Episode, k: int, peaks: list[int], b: int, ref: float,
                      good: list[Subsection]) -> bool:

@@ -1171,7 +1171,8 @@ def test_one_read_and_two_plateaus_that_weigh_like_her_the_second_is_not_hers(se
     unread = [x for x in s.cows if not x.tag_read_times_s and x.alone_full_s]
     assert cow.tag_read_times_s and unread  # the situation
     (c,) = [c for c in out if c.tag == cow.tag]
-    assert not c.crowded
+    # a lone pass as far as the reads go; crowded once the unread cow is found in it
+    assert not c.crowded or "an unread cow followed her" in c.reason
     if c.status == "unweighable":
         return
     a, b = (c.t_start_ns - s.t0_ns) / 1e9, (c.t_end_ns - s.t0_ns) / 1e9

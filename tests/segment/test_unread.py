@@ -83,6 +83,34 @@ def test_an_unread_cow_is_weighed_without_a_tag_in_her_alone_stage(session, herd
         assert _same(next(x for x in off if x.tag == t.tag), host)
 
 
+@pytest.mark.parametrize(("session", "herd_seed", "group", "unread", "read", "sign"), [
+    # cow 2 (572 kg) follows cow 1 (558 kg) off the platform: after cow 1's "2", a "1+2" of
+    # both (838 kg), then cow 2's "2", of which a pair's share of the "1+2" (0.69), then her
+    # hind pair: her "2" is the plateau her hind pair alone follows, not the heavier "1+2"
+    (17021, 17, 2, 2, 1, "after a stage that weighs like that cow and one of two cows' legs"),
+    # cow 2 (648 kg) follows cow 1 (615 kg), who follows cow 0: one plateau holds cow 1's
+    # "2", the "1+1" of both and cow 2's "2" (they weigh alike), no stage between; its end
+    # lies where cow 2's read was due
+    (18022, 18, 2, 2, 1, "than the gap from the previous cow's read to hers allows"),
+    # cow 1 (537 kg) follows cow 0 (531 kg), who came onto the empty platform first: one
+    # plateau again, in which a stretch steps (the "1+1" of two straddling cows)
+    (23001, 23, 0, 1, 0, "a change of cow no transient marked"),
+])
+def test_an_unread_follower_with_no_stage_between_her_and_the_read_cow_is_weighed(
+        session, herd_seed, group, unread, read, sign):
+    s, out = _sim_crossings(session, herd_seed, group)
+    u, t = s.cows[unread], s.cows[read]
+    # she came on before the read cow left, and left the platform empty behind her
+    assert u.t_on_s < t.t_off_s and (unread == len(s.cows) - 1 or s.cows[unread + 1].t_on_s > u.t_off_s)
+    c = _her_untagged_crossing(s, out, u, t)  # in her alone stage, within 1 %
+    assert f"followed {t.tag}: " in c.reason and sign in c.reason
+    host = next(x for x in out if x.tag == t.tag)
+    if session == 17021:
+        assert "1+2" in host.stages  # the situation
+    else:  # no stage of one pair or of two cows' legs between the two cows' "2"
+        assert "1+2" not in host.stages and "2+1" not in host.stages
+
+
 def test_sessions_where_every_cow_was_read_give_no_untagged_crossing():
     # Development seed 5, every session of its nine groups in which all cows were read: a
     # cow that crossed alone, or in a crowd of read cows, is never also published untagged.
