@@ -1933,6 +1933,9 @@ class Segmenter:
                     and _PAIR_SHARE[0] * mine[k].mean_kg <= mine[j].mean_kg
                     <= _PAIR_SHARE[1] * mine[k].mean_kg)
 
+        def like_her(f: Subsection) -> bool:  # a stage that weighs like the read cow
+            return abs(f.mean_kg - ref) <= p.weight_tol_rel * ref and f.core_end - f.core_start >= half
+
         last = [k for k in tails if hers(k) and after(after(k)) is None]
         n = max(last or tails, key=lambda k: mine[k].mean_kg)
         if not hers(n):
@@ -1940,8 +1943,7 @@ class Segmenter:
         c = mine[n]
         ended = None  # the end of the last stage like the read cow with a change of cow after it
         for i, f in enumerate(mine[:n]):
-            if not (abs(f.mean_kg - ref) <= p.weight_tol_rel * ref
-                    and f.core_end - f.core_start >= half):
+            if not like_her(f):
                 continue
             lo = _ONE_PAIR_MAX * min(f.mean_kg, c.mean_kg)
             hi = _TWO_COWS_MIN * max(f.mean_kg, c.mean_kg)
@@ -1955,8 +1957,7 @@ class Segmenter:
             why = ("her last plateau's kept stretch starts later after that cow's read than "
                    "the gap from the previous cow's read to hers allows that cow")
         elif ended is None and first_on and p.lone_step_ratio > 0 and any(
-                abs(f.mean_kg - ref) <= p.weight_tol_rel * ref
-                and f.core_end - f.core_start >= half for f in mine[: n + 1]):
+                like_her(f) for f in mine[: n + 1]):
             step = self._step_inside(ep, c)
             other = step is not None and step > p.lone_step_ratio
             why = (f"that cow came on first, and a stretch inside the last plateau steps by "
