@@ -121,7 +121,12 @@ like the cow:
   next cow's: the crowd's ``min_alone_s`` there is kept. A crowded pass every other rule
   refused gets the same stretch as a last look when it lies inside a plateau that weighs like
   her and stays within ``between_reads_flat_ratio`` times the flatness tolerance of its median
-  (no rule above saw her "2", so the load itself must show one stage there);
+  (no rule above saw her "2", so the load itself must show one stage there). At any phase,
+  a rise after a crowded cow's read is her own hind-on, not the next cow's step-on, when her
+  step-on was seen and her read lies at the learned phase between the two
+  (``hind_on_phase_tol``), and the next cow would otherwise have taken much longer from her
+  step-on to her read than this cow (``hind_on_read_ratio``): at a slow walk the "1+1"
+  before her hind-on is as still as her "2" and the swing cannot tell;
 - a cow whose read was missed is weighed without a tag (``weigh_unread``) when the load
   shows her inside the section of a read cow with a reference: an *unread follower* (the
   read cow's section runs to the empty platform) whose "2" is the last full-weight plateau,
@@ -131,7 +136,10 @@ like the cow:
   ends before the read cow's read (the read cow is not alone before it). Her stretch is
   the crowd's ``min_alone_s`` at the end that a transient makes sure (the follower's
   front-off, the leader's hind-on); its halves must weigh alike. The read cow's own choice
-  is unchanged; such a section teaches neither the read's phase nor a lone cow's swing;
+  stands, unless she was refused in the whole section, came onto the empty platform first,
+  and a stage of two cows' legs or of one pair showed the follower: she is then judged again
+  up to there, on the crowd's stretch from her own hind-on (the follower's step-on can hide
+  in a "1+1"); such a section teaches neither the read's phase nor a lone cow's swing;
 - how much a lone cow's load swings is learned from the lone passes and episode leaders
   (``plateau_tolerances``): a herd or scale whose cows swing more alone than the one-plateau
   checks were set for (``lone_split_ref``, ``lone_flat_ref``) gets their tolerances scaled
@@ -313,6 +321,14 @@ class SegmenterParams:
         (neither end of her "2" seen) is weighed on the crowd's ``min_alone_s`` centred
         between her read and the next cow's when the learned read phase is within this of
         1/2 (see :meth:`Segmenter._between_reads`), in [0, 0.5); 0 = off.
+    hind_on_phase_tol : float
+        A rise after a crowded cow's read is her own hind-on, not the next cow's step-on,
+        when her step-on was seen and her read lies between that step-on and the rise at the
+        learned read phase, within this fraction of it, and the next cow's read comes at
+        least ``hind_on_read_ratio`` times her own step-on-to-read time after the rise (see
+        :meth:`Segmenter._hind_on_by_phase`), in [0, 1); 0 = off.
+    hind_on_read_ratio : float
+        That ratio, >= 0.
     between_reads_flat_ratio : float
         A crowded pass every other rule refused is weighed on that stretch when it lies
         inside the core of a subsection weighing within ``weight_tol_rel`` of her reference
@@ -374,6 +390,8 @@ class SegmenterParams:
     swing_scale_max: float = 2.0
     lone_step_ratio: float = 3.0
     mid_read_phase_tol: float = 0.2
+    hind_on_phase_tol: float = 0.25
+    hind_on_read_ratio: float = 1.5
     between_reads_flat_ratio: float = 1.5
     weigh_unread: bool = True
 
@@ -461,6 +479,9 @@ class SegmenterParams:
         if not (isinstance(self.mid_read_phase_tol, (int, float))
                 and 0 <= self.mid_read_phase_tol < 0.5):
             raise ValueError(f"mid_read_phase_tol must be in [0, 0.5), got {self.mid_read_phase_tol!r}")
+        if not 0 <= self.hind_on_phase_tol < 1:
+            raise ValueError(f"hind_on_phase_tol must be in [0, 1), got {self.hind_on_phase_tol!r}")
+        non_negative("hind_on_read_ratio")
         if 0 < self.swing_ratio <= 1:
             raise ValueError(f"swing_ratio must be > 1 or 0 (off), got {self.swing_ratio!r}")
         if not 0 < self.swing_unique_rel < 1:
@@ -1422,7 +1443,8 @@ class Segmenter:
                     before = [self._clip_core(ep, sub, read_at + self._guard) for sub in before]
                 good = [sub for sub in before if self.cost.judge(sub, ref)[0]]
                 if good and k >= earliest and not (
-                        ref is not None and self._own_hind_on(ep, k, peaks, b, ref, good)):
+                        ref is not None and self._own_hind_on(ep, k, peaks, b, ref, good)
+                ) and not self._hind_on_by_phase(ep, k, read_at, b):
                     b_cut = k
                     break
                 if hind_on is None:
@@ -1469,7 +1491,7 @@ class Segmenter:
             # leaving), so the right end may hold the "1+1" stage; only a leader, whose
             # left end is her own hind-on, can still be weighed: on her first stretch
             if leader or chosen.start == hind_on:
-                last = chosen.core_start + max(1, self.cost.min_len - 2 * self._guard)
+                last = chosen.core_start + self._crowd_len()
                 if last < chosen.core_end:
                     chosen = self._recore(ep, replace(chosen, core_end=last))
                 reason += ("; next cow's step-on not seen: kept on the leftmost "
@@ -1486,7 +1508,7 @@ class Segmenter:
             # Transients inside the plateau do not show where the overlap ends (gait swings
             # make as many), so only the last min_alone_s, less the edge guard at both
             # ends, is trusted.
-            first = chosen.core_end - max(1, self.cost.min_len - 2 * self._guard)
+            first = chosen.core_end - self._crowd_len()
             mid = (self._between_reads(chosen, ep.sec_read, b)
                    if right_kind == "tag" and chosen.end > b else None)
             if mid is not None:
@@ -1586,7 +1608,7 @@ class Segmenter:
         if others.any() and float(sd[others].min()) < p.swing_ratio * still:
             return None
         s0, s1 = lo + j0 + g, lo + j1 + n - g
-        keep = max(1, n - 2 * g)
+        keep = self._crowd_len()
         if s1 - s0 < keep:
             return None
         stage = Subsection(start=s0, end=s1, left="clip", right="clip", mean_kg=math.nan,
@@ -1721,6 +1743,12 @@ class Segmenter:
         if (self.params.weigh_unread and first_ref is not None and read_at is not None
                 and right_kind == "empty"):
             follower = self._unread_follower(ep, first_mine, first_ref, chosen, read_at)
+            if (follower is not None and follower[3] and chosen is None and ref is not None
+                    and self._first_on(ep, first_mine, ref, read_at)):
+                redo = self._before_follower(ep, follower[1], ref, read_at)
+                if redo is not None:
+                    chosen, plateau_s = redo[0], redo[5]
+                    reason += f"; judged again up to where the unread follower came on: {redo[1]}"
         if (chosen is not None and ref is not None and ep.left == "empty" and leader is None
                 and follower is None):
             # after her own choice: it judges the next passes
@@ -1874,7 +1902,7 @@ class Segmenter:
 
     def _unread_follower(self, ep: _Episode, mine: list[Subsection], ref: float,
                          chosen: Subsection | None,
-                         read_at: int) -> tuple[Subsection, int, str] | None:
+                         read_at: int) -> tuple[Subsection, int, str, bool] | None:
         """A cow whose read was missed, who followed the section's cow onto the platform.
 
         ``mine``: the section's subsections (it runs to the empty platform), ``ref`` the read
@@ -1910,8 +1938,10 @@ class Segmenter:
 
         Returns the follower's stretch, the crowd's ``min_alone_s`` before her front pair
         left (the transient that is sure), the index where the stage like the read cow
-        ended (the start of the last plateau when only a sign above says so), and what
-        showed that she is not the read cow; ``None`` when the load does not show her so.
+        ended (the start of the last plateau when only a sign above says so), what showed
+        that she is not the read cow, and whether a stage between the two showed it (then
+        that index is a boundary the load showed, not a guess); ``None`` when the load does
+        not show her so.
         """
         p = self.params
         half = self.cost.min_len // 2
@@ -1949,7 +1979,7 @@ class Segmenter:
             hi = _TWO_COWS_MIN * max(f.mean_kg, c.mean_kg)
             if any(s.mean_kg < lo or s.mean_kg > hi for s in mine[i + 1:n] if math.isfinite(s.mean_kg)):
                 ended = f.end
-        first = c.core_end - max(1, self.cost.min_len - 2 * self._guard)
+        first = c.core_end - self._crowd_len()
         first_on = self._first_on(ep, mine, ref, read_at)
         why = "after a stage that weighs like that cow and one of two cows' legs or of one pair"
         other = self._past_due_read(ep, first)
@@ -1962,6 +1992,7 @@ class Segmenter:
             other = step is not None and step > p.lone_step_ratio
             why = (f"that cow came on first, and a stretch inside the last plateau steps by "
                    f"{step or 0.0:.1f} x the halves tolerance: a change of cow no transient marked")
+        seen = ended is not None
         if other and ended is None:
             ended = c.start  # where she was first seen: the change of cow is inside c
         if ended is None or (chosen is not None and chosen.core_end > c.start):
@@ -1970,7 +2001,39 @@ class Segmenter:
                 and abs(c.mean_kg - ref) <= p.weight_tol_rel * ref):
             return None
         kept = self._clip_core(ep, c, first)
-        return (kept, ended, why) if self._halves_agree(ep, kept) else None
+        return (kept, ended, why, seen) if self._halves_agree(ep, kept) else None
+
+    def _before_follower(self, ep: _Episode, ended: int, ref: float,
+                         read_at: int | None) -> tuple | None:
+        """The read cow's choice in her section up to ``ended``, where her unread follower came on.
+
+        For a read cow refused in the whole section (two full-weight plateaus, a stage no
+        transient marked) who came onto the empty platform first (:meth:`_first_on`), when
+        a stage of two cows' legs or of one pair showed the change of cow that
+        :meth:`_unread_follower` found: her "2" lies before it. (Behind another cow that
+        stage and the last plateau can be the previous cow's overlap and her own "2", and
+        the queue sign alone does not say where the change of cow is: a slow cow that stood
+        long gives it on her own "2".) The section is judged again up to ``ended``, and a
+        lone pass's test of a stage no transient marked (``lone_step_ratio``) still applies
+        to the whole stretch chosen. Where the follower's front pair came on need not show:
+        when the read cow's front pair left at that moment, the "1+1" of the two weighs like
+        her and runs on to ``ended``; so only the leftmost ``min_alone_s - 2 * edge_guard_s``
+        from her own hind-on is kept (as when the next cow's step-on is not seen). Returns
+        the decision as ``_decide`` does, or ``None`` when nothing before ``ended`` is hers.
+        """
+        d = self._decide(ep, ended, "clip", ref, read_at, merge=True)
+        chosen = d[0]
+        if chosen is None or chosen.core_end > ended:
+            return None
+        step = self._step_inside(ep, chosen) if self.params.lone_step_ratio > 0 else None
+        if step is not None and step > self.params.lone_step_ratio:
+            return None
+        keep = self._crowd_len()
+        if chosen.core_start + keep < chosen.core_end:
+            chosen = self._recore(ep, replace(chosen, core_end=chosen.core_start + keep))
+            d = (chosen, d[1] + "; kept on the leftmost min_alone_s-long stretch after her own "
+                 "hind-on", d[2], d[3], d[4], keep / self.params.rate_hz, *d[6:])
+        return d
 
     @staticmethod
     def _first_on(ep: _Episode, mine: list[Subsection], ref: float, read_at: int) -> bool:
@@ -2035,7 +2098,7 @@ class Segmenter:
         if not at.size:
             return None
         first = f0 + int(at[0]) + (self._guard if at[0] > 0 else 0)
-        last = first + max(1, self.cost.min_len - 2 * self._guard)
+        last = first + self._crowd_len()
         if last > c.core_end or last + self._guard > read_at:
             return None
         kept = self._recore(ep, replace(c, core_start=first, core_end=last))
@@ -2365,6 +2428,41 @@ class Segmenter:
             return False
         after = float(window_std(f, self.cost.min_len).min())
         return all(self._stillest(sub) >= p.swing_ratio * after for sub in good)
+
+    def _crowd_len(self) -> int:
+        """Samples a crowd's stretch keeps: ``min_alone_s - 2 * edge_guard_s`` (at least 1).
+
+        Where a stage ends is only known to within a detector window, so a stretch whose
+        one end no transient marks keeps ``min_alone_s`` less the edge guard at both ends.
+        """
+        return max(1, self.cost.min_len - 2 * self._guard)
+
+    def _hind_on_by_phase(self, ep: _Episode, k: int, read_at: int | None, b: int) -> bool:
+        """True if the rise at ``k`` is her own hind-on by its timing, not the next cow's step-on.
+
+        At a slow walk the overlap stages are as still as her "2" and :meth:`_own_hind_on`
+        cannot tell (the previous cow's hind pair and her front pair, "1+1", weigh like her
+        too); the times can. Her tag is read at the learned read phase φ of her step-on to
+        hind-on time (:meth:`read_phase`). With her step-on seen at ``s`` (the section's cut
+        before her read), a rise at ``k`` that is her hind-on puts her read at
+        ``(read - s) / (k - s)`` ≈ φ, within ``hind_on_phase_tol`` of it; were it the next
+        cow's step-on, that cow would have taken ``b - k`` from her step-on to her read at
+        ``b``: the rise is only taken as her hind-on when that is also at least
+        ``hind_on_read_ratio`` times this cow's own step-on-to-read time (a crowd walks at
+        about one pace). The next cow steps on after this cow's hind-on, so measured to it
+        the phase comes out below φ. On development seeds 1-40 no rise that was the next
+        cow's step-on passed both tests (285 / 166 with this cow's step-on seen, default /
+        alt physics), 6 / 3 of her own hind-ons did.
+        """
+        p = self.params
+        phase = self.read_phase()
+        s = ep.sec_cut
+        if (not p.hind_on_phase_tol > 0 or phase is None or not phase > 0 or read_at is None
+                or not s + self._guard < read_at < k < b):
+            return False
+        own = read_at - s
+        return (abs(own / (k - s) / phase - 1) <= p.hind_on_phase_tol
+                and b - k >= p.hind_on_read_ratio * own)
 
     def _stillest(self, sub: Subsection) -> float:
         """Smallest standard deviation of the filtered load over ``min_alone_s`` in ``sub``, kg.

@@ -48,7 +48,8 @@ def _her_untagged_crossing(s, out, u, t):
     # hind pair, cow 5's front pair, cow 5's "2", her hind pair, empty
     (1062, 1, 6, 5, 4, "followed"),
     # cow 5 follows cow 4 closely ("1+1" of both weighs like cow 4, then "1+2" of two cows);
-    # cow 4 led the episode and is refused, as both plateaus weigh alike
+    # cow 4 led the episode; both plateaus weigh alike, so in the whole section she is
+    # refused, and weighed on her own "2" once cow 5 is found
     (6071, 6, 7, 5, 4, "followed"),
     # cow 0 leads the episode unread; cow 1's read is the episode's first: their section
     # starts where cow 0 stepped on, and cow 0's "2" and cow 1's "1+1" weigh alike (672 / 678 kg)
@@ -80,7 +81,13 @@ def test_an_unread_cow_is_weighed_without_a_tag_in_her_alone_stage(session, herd
     _, off = _sim_crossings(session, herd_seed, group, weigh_unread=False)
     assert not [x for x in _untagged(off) if _in_alone(x, s, u)]
     if role == "followed":  # and the read cow's crossing is the same one
-        assert _same(next(x for x in off if x.tag == t.tag), host)
+        before = next(x for x in off if x.tag == t.tag)
+        if "judged again up to where the unread follower came on" in host.reason:
+            # unless she was refused without it: then she is weighed in her own alone stage
+            assert before.status == "unweighable" and host.status != "unweighable"
+            assert _in_alone(host, s, t) and abs(host.samples_kg.mean() / t.weight_kg - 1) < 0.01
+        else:
+            assert _same(before, host)
 
 
 @pytest.mark.parametrize(("session", "herd_seed", "group", "unread", "read", "sign"), [
@@ -109,6 +116,48 @@ def test_an_unread_follower_with_no_stage_between_her_and_the_read_cow_is_weighe
         assert "1+2" in host.stages  # the situation
     else:  # no stage of one pair or of two cows' legs between the two cows' "2"
         assert "1+2" not in host.stages and "2+1" not in host.stages
+
+
+@pytest.mark.parametrize(("session", "herd_seed", "group", "read"), [
+    # cow 1 (558 kg) leads the episode; cow 2 (572 kg) follows unread: three plateaus weigh
+    # like cow 1 with two cows' legs between them, so the section "holds two cows"
+    (17021, 17, 2, 1),
+    # cow 4 (675 kg, 0.24 m/s) leads; cow 5 (620 kg) follows unread, five plateaus weigh alike
+    (7041, 7, 4, 4),
+    # cow 1 (676 kg, 0.21 m/s) leads; cow 2 (616 kg, 0.16 m/s) follows unread
+    (26052, 26, 5, 1),
+])
+def test_a_leader_refused_in_her_section_is_weighed_before_her_unread_follower(
+        session, herd_seed, group, read):
+    s, out = _sim_crossings(session, herd_seed, group)
+    t, u = s.cows[read], s.cows[read + 1]
+    assert t.tag_read_times_s and not u.tag_read_times_s and u.t_on_s < t.t_off_s  # the premise
+    assert read == 0 or s.cows[read - 1].t_off_s < t.t_on_s  # she came onto an empty platform
+    _her_untagged_crossing(s, out, u, t)  # the follower, in her alone stage, within 1 %
+    host = next(x for x in out if x.tag == t.tag)
+    assert host.status == "ok" and _in_alone(host, s, t), host.reason
+    assert abs(host.samples_kg.mean() / t.weight_kg - 1) < 0.01
+    assert "judged again up to where the unread follower came on" in host.reason
+    # her right end may be the "1+1" of the two: the crowd's stretch from her hind-on is kept
+    assert "leftmost min_alone_s-long stretch after her own hind-on" in host.reason
+    assert host.end - host.start == 80
+    # without the follower found, the whole section is judged and she is refused
+    _, off = _sim_crossings(session, herd_seed, group, weigh_unread=False)
+    assert next(x for x in off if x.tag == t.tag).status == "unweighable"
+
+
+def test_a_read_cow_behind_another_is_not_judged_again_before_a_follower():
+    # Development session 8081: cow 4 (662 kg) follows cow 3; cow 5 (660 kg) follows her
+    # unread. Behind another cow, a stage that weighs like her, one of two cows' legs and a
+    # plateau like her are also the previous cow's "1+1", her front pair with the previous
+    # cow's hind pair, and her own "2": where the change of cow is is not known, so she is
+    # not weighed (her follower is).
+    s, out = _sim_crossings(8081, 8, 8)
+    t, u = s.cows[4], s.cows[5]
+    assert t.tag_read_times_s and not u.tag_read_times_s and s.cows[3].t_off_s > t.t_on_s
+    _her_untagged_crossing(s, out, u, t)
+    host = next(x for x in out if x.tag == t.tag)
+    assert host.status == "unweighable" and "judged again" not in host.reason
 
 
 def test_sessions_where_every_cow_was_read_give_no_untagged_crossing():
