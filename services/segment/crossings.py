@@ -93,6 +93,17 @@ like the cow:
   ``plateau_tol_rel`` of its median throughout; in a crowd its middle, not its right end, is
   kept (a swing change is only located to within its window, and a still stage can follow
   hers at a slow walk with no change at all);
+- a pass that every later look still refuses gets the swing cut's stretch after all when
+  its load left ``plateau_tol_rel`` of its median only by gait swings: averaged over
+  ``swing_smooth_s`` it stays within, and the averaging at least divides its largest
+  departure by ``swing_smooth_gain`` (a heavy or lively cow swings by 6-13 % at a walk,
+  and averaging a quarter of a second removes most of it; a pair of legs stepping on or off is
+  a lasting level change that averaging does not shrink). Its start must be a transient or
+  a swing change, not the section's start (her step-on or her read: that stage holds her
+  front pair, "1+1" in a crowd); when her step-on was seen, it must start no later than her
+  hind-on is due by the learned read phase (within ``hind_on_phase_tol``: a later one is
+  the next cow's, whose read was missed); and it must not reach into an unread follower's
+  plateau;
 - a crowded pass still refused gets a last look for her "2" as the one still stretch that
   weighs like her (``_still_stage``): the stillest ``min_alone_s`` window within
   ``weight_tol_rel`` of her reference, grown over its still neighbours, is taken when every
@@ -329,6 +340,14 @@ class SegmenterParams:
         :meth:`Segmenter._hind_on_by_phase`), in [0, 1); 0 = off.
     hind_on_read_ratio : float
         That ratio, >= 0.
+    swing_smooth_s : float
+        A pass every other rule refused is weighed on the swing cut's stretch when its load
+        leaves the flatness tolerance only by gait swings: its moving mean over this many
+        seconds stays within the tolerance of its median and departs at most
+        1 / ``swing_smooth_gain`` as far as the load itself (see
+        :meth:`Segmenter._swings_only`), in [0, ``min_alone_s``); 0 = off.
+    swing_smooth_gain : float
+        That factor, >= 1.
     between_reads_flat_ratio : float
         A crowded pass every other rule refused is weighed on that stretch when it lies
         inside the core of a subsection weighing within ``weight_tol_rel`` of her reference
@@ -393,6 +412,8 @@ class SegmenterParams:
     hind_on_phase_tol: float = 0.25
     hind_on_read_ratio: float = 1.5
     between_reads_flat_ratio: float = 1.5
+    swing_smooth_s: float = 0.25
+    swing_smooth_gain: float = 2.0
     weigh_unread: bool = True
 
     def __post_init__(self) -> None:
@@ -482,6 +503,12 @@ class SegmenterParams:
         if not 0 <= self.hind_on_phase_tol < 1:
             raise ValueError(f"hind_on_phase_tol must be in [0, 1), got {self.hind_on_phase_tol!r}")
         non_negative("hind_on_read_ratio")
+        non_negative("swing_smooth_s")
+        if not self.swing_smooth_s < self.min_alone_s:
+            raise ValueError(f"swing_smooth_s must be < min_alone_s={self.min_alone_s}, got "
+                             f"{self.swing_smooth_s!r}")
+        if not (isinstance(self.swing_smooth_gain, (int, float)) and self.swing_smooth_gain >= 1):
+            raise ValueError(f"swing_smooth_gain must be >= 1, got {self.swing_smooth_gain!r}")
         if 0 < self.swing_ratio <= 1:
             raise ValueError(f"swing_ratio must be > 1 or 0 (off), got {self.swing_ratio!r}")
         if not 0 < self.swing_unique_rel < 1:
@@ -1684,6 +1711,7 @@ class Segmenter:
         if leader is None:  # (the load came on with the leader: her own phase is not known)
             self._learn_read_phase(ep, b, ref)  # her own read counts for her own section too
         d = self._decide(ep, b, right_kind, ref, read_at, merge=True)
+        swung = None  # the swing cut's choice, refused as not flat only by gait swings
         first_mine, first_ref = d[2], ref
         chosen, reason = d[0], d[1]
         if (chosen is None and ref is not None and self.params.merge_rel > 0
@@ -1708,6 +1736,19 @@ class Segmenter:
             if whole is not None and self._flat(ep, whole):
                 d = (d3[0], f"cut where the swing changes (first: {d[1]}): {d3[1]}", *d3[2:])
             else:
+                # her "2" starts at her hind-on, after her read: a stretch that starts where
+                # her section does (her step-on or her read, no transient or swing change
+                # inside) begins with the stage her read fell in, "1+1" in a crowd
+                marked = not (whole is not None and whole.left == "cut"
+                              and whole.start <= ep.sec_cut + self._guard)
+                if (whole is not None and marked and self._swings_only(ep, whole)
+                        and not self._after_hind_on_due(ep, whole.core_start, read_at)):
+                    swung = (d3[0], (
+                        f"cut where the swing changes (first: {d[1]}): {d3[1]}; its load leaves "
+                        f"{self.plateau_tolerances()[1]:.0%} of its median by gait swings "
+                        f"only (averaged over {self.params.swing_smooth_s:g} s it stays "
+                        f"within, >= {self.params.swing_smooth_gain:g} x closer), and no "
+                        "other look found her \"2\""), *d3[2:])
                 why = d3[1] if d3[0] is None else (
                     d3[1] + f"; but its load leaves {self.plateau_tolerances()[1]:.0%} of its "
                     "median: not one stage")
@@ -1718,6 +1759,14 @@ class Segmenter:
             d = self._still_stage(ep, b, right_kind, ref, read_at, d) or d
         if d[0] is None and ref is not None and d[3] and right_kind == "tag":
             d = self._last_between_reads(ep, b, ref, read_at, d) or d
+        if d[0] is None and swung is not None:
+            # not at the cost of an unread follower that the load shows after her: her
+            # plateau would otherwise be taken as the read cow's stretch running into it
+            fol = (self._unread_follower(ep, first_mine, ref, None, read_at)
+                   if self.params.weigh_unread and read_at is not None and right_kind == "empty"
+                   else None)
+            if fol is None or swung[0].core_end <= fol[1]:
+                d = swung
         weighed_as_ref = d[0] is not None
         if (d[0] is None and ref is not None and not d[3]
                 and d[1].startswith("no subsection")):
@@ -2487,6 +2536,47 @@ class Segmenter:
             return False
         med = float(np.median(f))
         return bool(np.all(np.abs(f - med) <= ratio * self.plateau_tolerances()[1] * abs(med)))
+
+    def _swings_only(self, ep: _Episode, sub: Subsection) -> bool:
+        """True if the load on ``sub``'s core leaves the flatness tolerance only by gait swings.
+
+        :meth:`_flat` judges every sample; a heavy or lively cow standing alone swings by
+        6-13 % of her weight within a stride (development seeds), more than the tolerance.
+        A pair of legs stepping on or off moves the level for good, which averaging does not
+        undo; a swing averages out. So: the moving mean over ``swing_smooth_s`` stays within the flatness
+        tolerance of the median, and its largest departure is at most 1 /
+        ``swing_smooth_gain`` of the load's own (on development seeds 1-40, a slow "1+1",
+        as quiet as her "2", leaves the tolerance by a few tenths of a per cent, and
+        averaging hardly shrinks that).
+        """
+        p = self.params
+        w = int(round(p.swing_smooth_s * p.rate_hz))
+        f = np.array(self._f[sub.core_start - self._base : sub.core_end - self._base])
+        f = f[np.isfinite(f)] - ep.zero_kg
+        if w < 2 or f.size < w:
+            return False
+        med = float(np.median(f))
+        raw = float(np.max(np.abs(f - med)))
+        mean = np.convolve(f, np.ones(w) / w, mode="valid")
+        smooth = float(np.max(np.abs(mean - med)))
+        return (smooth <= self.plateau_tolerances()[1] * abs(med)
+                and smooth * p.swing_smooth_gain <= raw)
+
+    def _after_hind_on_due(self, ep: _Episode, start: int, read_at: int | None) -> bool:
+        """True if a stretch starting at ``start`` starts after her hind-on was due.
+
+        With her step-on seen at ``s`` (the section's cut before her read), her read at the
+        learned read phase φ puts her hind-on at ``s + (read - s) / φ``; a stretch starting
+        later than that over (1 - ``hind_on_phase_tol``) is a next cow's whose read was
+        missed. ``False`` when this cannot be told.
+        """
+        p = self.params
+        phase = self.read_phase()
+        s = ep.sec_cut
+        if (not p.hind_on_phase_tol > 0 or phase is None or not phase > 0 or read_at is None
+                or not s + self._guard < read_at):
+            return False
+        return start - s > (read_at - s) / phase / (1 - p.hind_on_phase_tol)
 
     def _clip_core(self, ep: _Episode, sub: Subsection, first: int) -> Subsection:
         """``sub`` with its core starting no earlier than ``first`` (mean and std redone)."""
