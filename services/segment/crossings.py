@@ -103,7 +103,10 @@ like the cow:
   front pair, "1+1" in a crowd); when her step-on was seen, it must start no later than her
   hind-on is due by the learned read phase (within ``hind_on_phase_tol``: a later one is
   the next cow's, whose read was missed); and it must not reach into an unread follower's
-  plateau;
+  plateau; a pass still refused gets the same look once more with the load also cut where its
+  mean over ``slow_detector_s`` moves by ``plateau_tol_rel`` (``level_cut``: her front pair
+  leaving as the next cow's steps on, "2" to "1+1", changes it by less than a pair of legs and
+  no transient marks it);
 - a crowded pass still refused gets a last look for her "2" as the one still stretch that
   weighs like her (``_still_stage``): the stillest ``min_alone_s`` window within
   ``weight_tol_rel`` of her reference, grown over its still neighbours, is taken when every
@@ -348,6 +351,10 @@ class SegmenterParams:
         :meth:`Segmenter._swings_only`), in [0, ``min_alone_s``); 0 = off.
     swing_smooth_gain : float
         That factor, >= 1.
+    level_cut : bool
+        A pass every other look refused gets one more: the swing cut with the load also cut
+        where its mean over ``slow_detector_s`` moves by ``plateau_tol_rel`` of the level,
+        its stretch judged as the swing cut's is.
     between_reads_flat_ratio : float
         A crowded pass every other rule refused is weighed on that stretch when it lies
         inside the core of a subsection weighing within ``weight_tol_rel`` of her reference
@@ -414,6 +421,7 @@ class SegmenterParams:
     between_reads_flat_ratio: float = 1.5
     swing_smooth_s: float = 0.25
     swing_smooth_gain: float = 2.0
+    level_cut: bool = True
     weigh_unread: bool = True
 
     def __post_init__(self) -> None:
@@ -1423,10 +1431,13 @@ class Segmenter:
 
     # ---------------------------------------------------------- analysis
     def _decide(self, ep: _Episode, b: int, right_kind: str, ref: float | None,
-                read_at: int | None, merge: bool, swing: bool = False) -> tuple:
+                read_at: int | None, merge: bool, swing: bool = False,
+                levels: bool = False) -> tuple:
         """The choice of ``_close`` (no side effects).
 
-        ``merge=False`` keeps the pieces between transients apart (see ``_subsections``).
+        ``merge=False`` keeps the pieces between transients apart, ``swing`` also cuts where
+        the swing changes, and ``levels`` (with ``swing``) where the slow mean shifts by
+        ``plateau_tol_rel`` of the level (see ``_subsections``).
         Returns ``(chosen, reason, mine, crowded, b_cut, plateau_s, peaks)``.
         """
         a = ep.sec_start
@@ -1435,7 +1446,8 @@ class Segmenter:
         lo_kind = ep.left if lo == ep.start else "clip"
         hi_kind = (ep.right or "clip") if ep.end is not None and hi == ep.end else "clip"
         forced = [ep.sec_cut] if lo < ep.sec_cut < hi and ep.sec_cut != ep.start else []
-        subs, peaks, level = self._subsections(ep, lo, hi, lo_kind, hi_kind, forced, merge, swing)
+        subs, peaks, level = self._subsections(ep, lo, hi, lo_kind, hi_kind, forced, merge, swing,
+                                               levels)
         # The next cow's tag is read some time after she stepped on (the antenna sits
         # mid-platform, the tag is on her ear), so the read is not where this cow's stretch
         # ends: that is the next cow's step-on, the last transient before the read across
@@ -1488,7 +1500,7 @@ class Segmenter:
         if b_mine != b:
             # the two step-ons bound this cow's stretch: no subsection may straddle them
             subs, _, _ = self._subsections(ep, lo, hi, lo_kind, hi_kind, [*forced, b_mine],
-                                           merge, swing)
+                                           merge, swing, levels)
         mine = [s for s in subs if ep.sec_cut <= (s.start + s.end) // 2 < b_mine]
         first_on = (ref is not None and read_at is not None and not near
                     and self._first_on(ep, mine, ref, read_at))
@@ -1736,13 +1748,7 @@ class Segmenter:
             if whole is not None and self._flat(ep, whole):
                 d = (d3[0], f"cut where the swing changes (first: {d[1]}): {d3[1]}", *d3[2:])
             else:
-                # her "2" starts at her hind-on, after her read: a stretch that starts where
-                # her section does (her step-on or her read, no transient or swing change
-                # inside) begins with the stage her read fell in, "1+1" in a crowd
-                marked = not (whole is not None and whole.left == "cut"
-                              and whole.start <= ep.sec_cut + self._guard)
-                if (whole is not None and marked and self._swings_only(ep, whole)
-                        and not self._after_hind_on_due(ep, whole.core_start, read_at)):
+                if whole is not None and self._swung_alone(ep, whole, read_at):
                     swung = (d3[0], (
                         f"cut where the swing changes (first: {d[1]}): {d3[1]}; its load leaves "
                         f"{self.plateau_tolerances()[1]:.0%} of its median by gait swings "
@@ -1759,14 +1765,22 @@ class Segmenter:
             d = self._still_stage(ep, b, right_kind, ref, read_at, d) or d
         if d[0] is None and ref is not None and d[3] and right_kind == "tag":
             d = self._last_between_reads(ep, b, ref, read_at, d) or d
-        if d[0] is None and swung is not None:
-            # not at the cost of an unread follower that the load shows after her: her
-            # plateau would otherwise be taken as the read cow's stretch running into it
-            fol = (self._unread_follower(ep, first_mine, ref, None, read_at)
-                   if self.params.weigh_unread and read_at is not None and right_kind == "empty"
-                   else None)
-            if fol is None or swung[0].core_end <= fol[1]:
-                d = swung
+        if (d[0] is None and swung is not None
+                and self._clear_of_follower(ep, swung[0], first_mine, ref, read_at, right_kind)):
+            d = swung
+        if (d[0] is None and ref is not None and self.params.swing_ratio > 0
+                and self.params.level_cut):
+            # last: also cut where the slow mean moves by the flatness tolerance (no
+            # transient and no swing change marks her front pair leaving as the next cow's
+            # steps on, "2" to "1+1"), judged like the swing cut's stretch
+            d5 = self._decide(ep, b, right_kind, ref, read_at, merge=True, swing=True, levels=True)
+            whole = (next((m for m in d5[2] if m.start == d5[0].start), None)
+                     if d5[0] is not None else None)
+            if (whole is not None
+                    and (self._flat(ep, whole) or self._swung_alone(ep, whole, read_at))
+                    and self._clear_of_follower(ep, d5[0], first_mine, ref, read_at, right_kind)):
+                d = (d5[0], f"{d[1]}; cut where the slow mean shifts by "
+                     f"{self.params.plateau_tol_rel:.0%} too: {d5[1]}", *d5[2:])
         weighed_as_ref = d[0] is not None
         if (d[0] is None and ref is not None and not d[3]
                 and d[1].startswith("no subsection")):
@@ -2537,6 +2551,31 @@ class Segmenter:
         med = float(np.median(f))
         return bool(np.all(np.abs(f - med) <= ratio * self.plateau_tolerances()[1] * abs(med)))
 
+    def _swung_alone(self, ep: _Episode, whole: Subsection, read_at: int | None) -> bool:
+        """True if the swing cut's stretch ``whole``, not flat, can still be her "2".
+
+        Its load leaves the flatness tolerance only by gait swings (:meth:`_swings_only`);
+        its start is a transient or a swing change, not her section's (her "2" starts at her
+        hind-on, after her read: a stretch that starts where her section does, her step-on or
+        her read, begins with the stage her read fell in, "1+1" in a crowd); and it does not
+        start after her hind-on was due (:meth:`_after_hind_on_due`).
+        """
+        at_section_start = whole.left == "cut" and whole.start <= ep.sec_cut + self._guard
+        return (not at_section_start and self._swings_only(ep, whole)
+                and not self._after_hind_on_due(ep, whole.core_start, read_at))
+
+    def _clear_of_follower(self, ep: _Episode, chosen: Subsection, mine: list[Subsection],
+                           ref: float, read_at: int | None, right_kind: str) -> bool:
+        """True unless ``chosen`` reaches into the plateau of an unread follower the load shows.
+
+        For the last looks at a refused read cow: her stretch must not be taken at the cost of
+        the follower's, which :meth:`_unread_follower` then refuses as the read cow's.
+        """
+        if not (self.params.weigh_unread and read_at is not None and right_kind == "empty"):
+            return True
+        fol = self._unread_follower(ep, mine, ref, None, read_at)
+        return fol is None or chosen.core_end <= fol[1]
+
     def _swings_only(self, ep: _Episode, sub: Subsection) -> bool:
         """True if the load on ``sub``'s core leaves the flatness tolerance only by gait swings.
 
@@ -2608,8 +2647,8 @@ class Segmenter:
         return float(after.mean() - before.mean())
 
     def _subsections(self, ep: _Episode, lo: int, hi: int, lo_kind: str, hi_kind: str,
-                     forced: list[int], merge: bool = True, swing: bool = False
-                     ) -> tuple[list[Subsection], list[int], float]:
+                     forced: list[int], merge: bool = True, swing: bool = False,
+                     levels: bool = False) -> tuple[list[Subsection], list[int], float]:
         p = self.params
         f = np.array(self._f[lo - self._base : hi - self._base]) - ep.zero_kg
         self._detect(lo, hi)
@@ -2636,6 +2675,14 @@ class Segmenter:
                                                             min_distance=self._slow)]
             near = self._ld // 2
             swings = {k for k in found if all(abs(k - q) > near for q in peaks)}
+            if levels:
+                # and where the mean over the slow windows (gait swings average out) moves by
+                # the flatness tolerance: her front pair leaving as the next cow's steps on
+                # ("2" to "1+1") changes the load by less than a pair of legs
+                ms = mean_shift_curve(f, self._slow)
+                shift = [int(k) + lo for k in find_transients(ms, p.plateau_tol_rel * level,
+                                                              min_distance=self._slow)]
+                swings |= {k for k in shift if all(abs(k - q) > near for q in [*peaks, *swings])}
             peaks = sorted([*peaks, *swings])
         raw_peaks = peaks
         peaks = [k for k in peaks if all(abs(k - c) > self._guard for c in forced)]
