@@ -52,8 +52,9 @@ def test_a_plateau_past_the_next_read_is_weighed_between_the_reads(monkeypatch):
     assert _in_alone(c, s, cow) and abs(_kg(c) / cow.weight_kg - 1) < 0.005
     monkeypatch.setattr(Segmenter, "_between_reads", lambda *args: None)
     s, out = _session(1, 3, 0)
-    c = _mine(out, s.cows[2])  # the premise: refused without it
-    assert c.status == "unweighable" and "runs past the next cow's read" in c.reason
+    c = _mine(out, s.cows[2])  # the premise: refused there without it; the last looks after
+    assert "runs past the next cow's read" in c.reason  # it do not find her alone stage
+    assert not (c.status == "ok" and _in_alone(c, s, s.cows[2])), c.reason
 
 
 def test_every_pass_weighed_between_the_reads_weighs_like_her():

@@ -898,7 +898,8 @@ def test_with_the_antenna_at_her_step_on_the_next_read_marks_the_step_on_no_rise
     geo = SimParams(antenna_x_m=SimParams().head_offset_m)
     s, out = _sim_crossings(1010, 1, 1, geo)
     _assert_weighed_in_her_alone_stage(s, out, s.cows[0])
-    _, off = _sim_crossings(1010, 1, 1, geo, read_near_step_on=0.0)
+    # (the slow-mean look, off here, also weighs her when the read does not mark the step-on)
+    _, off = _sim_crossings(1010, 1, 1, geo, read_near_step_on=0.0, level_cut=False)
     (c,) = [c for c in off if c.tag == s.cows[0].tag]
     assert c.status == "unweighable"
 
@@ -1145,8 +1146,9 @@ def test_a_crowded_stretch_far_from_her_reference_is_not_weighed(session, tag_en
     (before,) = [c for c in loose if c.tag == cow.tag]
     assert before.status != "unweighable" and before.crowded  # the situation
     assert abs(before.samples_kg.mean() / cow.weight_kg - 1) > 0.09
-    # (the between-reads last look, off here, weighs the cow of 11060 inside her alone stage)
-    _, out = _sim_crossings(session, herd_seed, group, mid_read_phase_tol=0)
+    # (the between-reads last look, off here, weighs the cow of 11060 inside her alone stage,
+    # and the slow-mean look, off too, those of 14002 and 19050 within 1 %)
+    _, out = _sim_crossings(session, herd_seed, group, mid_read_phase_tol=0, level_cut=False)
     (c,) = [c for c in out if c.tag == cow.tag]
     assert c.status == "unweighable" and "from her reference" in c.reason, c.reason
     _, out = _sim_crossings(session, herd_seed, group)

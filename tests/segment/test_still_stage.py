@@ -68,4 +68,6 @@ def test_a_cow_whose_overlap_stage_is_as_still_as_her_alone_stage_is_not_weighed
     assert "last look" in c.reason and _in_alone(c, s, cow), c.reason
     monkeypatch.setattr(Segmenter, "_last_between_reads", lambda *args: None)
     s, out = _session(5, 5, 0)
-    assert _mine(out, s.cows[1]).status == "unweighable"  # the still stage did not take the "1+1"
+    c = _mine(out, s.cows[1])  # the still stage did not take the "1+1"; the slow-mean look, after
+    assert "still stage" not in c.reason  # it, may weigh her, inside her "2"
+    assert c.status == "unweighable" or _in_alone(c, s, s.cows[1]), c.reason
