@@ -1743,8 +1743,7 @@ class Segmenter:
             # swing does (see swing_shift_curve). Cut there too and take the stretch that
             # weighs closest to her, if no other comes close and it is flat throughout.
             d3 = self._decide(ep, b, right_kind, ref, read_at, merge=True, swing=True)
-            whole = (next((m for m in d3[2] if m.start == d3[0].start), None)
-                     if d3[0] is not None else None)
+            whole = self._whole(*d3[:3])
             if whole is not None and self._flat(ep, whole):
                 d = (d3[0], f"cut where the swing changes (first: {d[1]}): {d3[1]}", *d3[2:])
             else:
@@ -1774,8 +1773,7 @@ class Segmenter:
             # transient and no swing change marks her front pair leaving as the next cow's
             # steps on, "2" to "1+1"), judged like the swing cut's stretch
             d5 = self._decide(ep, b, right_kind, ref, read_at, merge=True, swing=True, levels=True)
-            whole = (next((m for m in d5[2] if m.start == d5[0].start), None)
-                     if d5[0] is not None else None)
+            whole = self._whole(*d5[:3])
             if (whole is not None
                     and (self._flat(ep, whole) or self._swung_alone(ep, whole, read_at))
                     and self._clear_of_follower(ep, d5[0], first_mine, ref, read_at, right_kind)):
@@ -2538,14 +2536,26 @@ class Segmenter:
             return math.inf
         return float(window_std(f, n).min())
 
+    def _core_load(self, ep: _Episode, sub: Subsection) -> np.ndarray:
+        """The filtered, zero-corrected load on ``sub``'s core, finite samples only, kg."""
+        f = np.array(self._f[sub.core_start - self._base : sub.core_end - self._base])
+        return f[np.isfinite(f)] - ep.zero_kg
+
+    @staticmethod
+    def _whole(chosen: Subsection | None, reason: str,
+               mine: list[Subsection]) -> Subsection | None:
+        """The subsection of ``mine`` that ``chosen`` (a look's kept stretch) was cut from."""
+        if chosen is None:
+            return None
+        return next((m for m in mine if m.start == chosen.start), None)
+
     def _flat(self, ep: _Episode, sub: Subsection, ratio: float = 1.0) -> bool:
         """True if the filtered load on ``sub``'s core never leaves ``plateau_tol_rel`` of its median.
 
         One stage throughout: no pair of legs stepping on or off at either end. The
         tolerance is the learned one (``plateau_tolerances``), times ``ratio``.
         """
-        f = np.array(self._f[sub.core_start - self._base : sub.core_end - self._base])
-        f = f[np.isfinite(f)] - ep.zero_kg
+        f = self._core_load(ep, sub)
         if not f.size:
             return False
         med = float(np.median(f))
@@ -2590,8 +2600,7 @@ class Segmenter:
         """
         p = self.params
         w = int(round(p.swing_smooth_s * p.rate_hz))
-        f = np.array(self._f[sub.core_start - self._base : sub.core_end - self._base])
-        f = f[np.isfinite(f)] - ep.zero_kg
+        f = self._core_load(ep, sub)
         if w < 2 or f.size < w:
             return False
         med = float(np.median(f))
