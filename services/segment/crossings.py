@@ -344,10 +344,10 @@ class SegmenterParams:
     hind_on_read_ratio : float
         That ratio, >= 0.
     swing_smooth_s : float
-        A pass every other rule refused is weighed on the swing cut's stretch when its load
-        leaves the flatness tolerance only by gait swings: its moving mean over this many
-        seconds stays within the tolerance of its median and departs at most
-        1 / ``swing_smooth_gain`` as far as the load itself (see
+        A pass every other rule refused is weighed on the unmerged pieces' or the swing cut's
+        stretch when its load leaves the flatness tolerance only by gait swings: its moving
+        mean over this many seconds stays within the tolerance of its median and departs at
+        most 1 / ``swing_smooth_gain`` as far as the load itself (see
         :meth:`Segmenter._swings_only`), in [0, ``min_alone_s``); 0 = off.
     swing_smooth_gain : float
         That factor, >= 1.
@@ -1723,7 +1723,7 @@ class Segmenter:
         if leader is None:  # (the load came on with the leader: her own phase is not known)
             self._learn_read_phase(ep, b, ref)  # her own read counts for her own section too
         d = self._decide(ep, b, right_kind, ref, read_at, merge=True)
-        swung = None  # the swing cut's choice, refused as not flat only by gait swings
+        swung = None  # a look's choice refused as not flat only by gait swings
         first_mine, first_ref = d[2], ref
         chosen, reason = d[0], d[1]
         if (chosen is None and ref is not None and self.params.merge_rel > 0
@@ -1737,6 +1737,8 @@ class Segmenter:
             d2 = self._decide(ep, b, right_kind, ref, read_at, merge=False)
             if d2[0] is not None and self._flat(ep, d2[0]):
                 d = (d2[0], "unmerged: " + d2[1], *d2[2:])
+            elif d2[0] is not None and self._swung_alone(ep, d2[0], read_at):
+                swung = (d2[0], f"unmerged: {d2[1]}; {self._swung_text()}", *d2[2:])
         if d[0] is None and ref is not None and self.params.swing_ratio > 0:
             # At a slow walk in a crowd the legs step on and off one by one and the stages
             # around her "2" weigh like it: no transient, no mean shift marks it, but the
@@ -1747,13 +1749,9 @@ class Segmenter:
             if whole is not None and self._flat(ep, whole):
                 d = (d3[0], f"cut where the swing changes (first: {d[1]}): {d3[1]}", *d3[2:])
             else:
-                if whole is not None and self._swung_alone(ep, whole, read_at):
-                    swung = (d3[0], (
-                        f"cut where the swing changes (first: {d[1]}): {d3[1]}; its load leaves "
-                        f"{self.plateau_tolerances()[1]:.0%} of its median by gait swings "
-                        f"only (averaged over {self.params.swing_smooth_s:g} s it stays "
-                        f"within, >= {self.params.swing_smooth_gain:g} x closer), and no "
-                        "other look found her \"2\""), *d3[2:])
+                if swung is None and whole is not None and self._swung_alone(ep, whole, read_at):
+                    swung = (d3[0], f"cut where the swing changes (first: {d[1]}): {d3[1]}; "
+                             f"{self._swung_text()}", *d3[2:])
                 why = d3[1] if d3[0] is None else (
                     d3[1] + f"; but its load leaves {self.plateau_tolerances()[1]:.0%} of its "
                     "median: not one stage")
@@ -2561,8 +2559,18 @@ class Segmenter:
         med = float(np.median(f))
         return bool(np.all(np.abs(f - med) <= ratio * self.plateau_tolerances()[1] * abs(med)))
 
+    def _swung_text(self) -> str:
+        """The reason's clause for a stretch weighed by :meth:`_swung_alone`."""
+        p = self.params
+        return (f"its load leaves {self.plateau_tolerances()[1]:.0%} of its median by gait swings "
+                f"only (averaged over {p.swing_smooth_s:g} s it stays within, >= "
+                f"{p.swing_smooth_gain:g} x closer), and no other look found her \"2\"")
+
     def _swung_alone(self, ep: _Episode, whole: Subsection, read_at: int | None) -> bool:
-        """True if the swing cut's stretch ``whole``, not flat, can still be her "2".
+        """True if a look's stretch ``whole``, not flat, can still be her "2".
+
+        The looks are the unmerged pieces' (its kept stretch) and the swing cut's (the whole
+        stretch between its cuts), the first that finds one, and the slow-mean look's.
 
         Its load leaves the flatness tolerance only by gait swings (:meth:`_swings_only`);
         its start is a transient or a swing change, not her section's (her "2" starts at her

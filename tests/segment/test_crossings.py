@@ -898,8 +898,10 @@ def test_with_the_antenna_at_her_step_on_the_next_read_marks_the_step_on_no_rise
     geo = SimParams(antenna_x_m=SimParams().head_offset_m)
     s, out = _sim_crossings(1010, 1, 1, geo)
     _assert_weighed_in_her_alone_stage(s, out, s.cows[0])
-    # (the slow-mean look, off here, also weighs her when the read does not mark the step-on)
-    _, off = _sim_crossings(1010, 1, 1, geo, read_near_step_on=0.0, level_cut=False)
+    # (the slow-mean look and the gait-swing rule, off here, also weigh her when the read
+    # does not mark the step-on)
+    _, off = _sim_crossings(1010, 1, 1, geo, read_near_step_on=0.0, level_cut=False,
+                            swing_smooth_s=0.0)
     (c,) = [c for c in off if c.tag == s.cows[0].tag]
     assert c.status == "unweighable"
 

@@ -1,7 +1,7 @@
-"""The swing cut's stretch, refused as not flat only because of gait swings, is weighed after all.
+"""A look's stretch, refused as not flat only because of gait swings, is weighed after all.
 
-A heavy or lively cow standing alone swings by 6-13 % of her weight within a stride, more
-than the flatness tolerance of the swing cut; averaged over a quarter of a second the swing is
+The looks are the unmerged pieces' and the swing cut's. A heavy or lively cow standing alone
+swings by 6-13 % of her weight within a stride, more than the flatness tolerance; averaged over a quarter of a second the swing is
 gone, while a pair of legs stepping on or off stays. The sessions are development sessions of
 the ``walkweigh evaluate`` layout (seed < 1000), segmented with the true weights as
 references; each test checks the truth first, so a simulator change shows as a broken premise.
@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import pytest
 
-from services.evaluation import _owner
+from services.acquire.simulator import SimParams
+from services.evaluation import PHYSICS, _owner
 from services.segment.crossings import SegmenterParams
 from tests.segment.test_crossings import _sim_crossings
 from tests.segment.test_unread import _in_alone, _untagged
@@ -34,6 +35,26 @@ def test_a_stretch_that_leaves_the_tolerance_only_by_gait_swings_is_weighed(sid,
     _, off = _sim_crossings(sid, sid // 1000, (sid % 1000) // 10, swing_smooth_s=0.0)
     c = _hers(off, cow)
     assert c.status == "unweighable" and "not one stage" in c.reason, c.reason
+
+
+@pytest.mark.parametrize("sid, i, physics", [(1061, 4, "default"), (4040, 3, "default"),
+                                              (23080, 4, "default"), (47001, 3, "alt")])
+def test_the_unmerged_pieces_stretch_that_swings_only_by_gait_is_weighed(sid, i, physics):
+    # The merged subsections do not weigh like her; the unmerged piece that does lies in her
+    # alone stage but leaves the tolerance by her gait swings. The swing cut finds no stretch
+    # that is flat either: without the averaging she is not weighed at all.
+    params = SimParams(**PHYSICS[physics])
+    s, out = _sim_crossings(sid, sid // 1000, (sid % 1000) // 10, params=params)
+    cow = s.cows[i]
+    assert cow.tag_read_times_s and max(b - a for a, b in cow.alone_full_s) >= 1.0  # weighable
+    c = _hers(out, cow)
+    assert c.status == "ok" and _in_alone(c, s, cow), c.reason
+    assert abs(c.samples_kg.mean() / cow.weight_kg - 1) < 0.01
+    assert c.reason.startswith("unmerged: ") and "by gait swings only" in c.reason, c.reason
+    _, off = _sim_crossings(sid, sid // 1000, (sid % 1000) // 10, params=params,
+                            swing_smooth_s=0.0)
+    c = _hers(off, cow)
+    assert c.status == "unweighable", c.reason
 
 
 def test_it_does_not_take_an_unread_followers_plateau():
