@@ -1791,14 +1791,14 @@ class Segmenter:
             d4 = self._unmatched_lone(ep, b, right_kind, ref, read_at, d)
             if d4 is not None:
                 d, ref = d4, None  # her reference is off: labelled as with none
-        if d[0] is not None and not d[3] and self.params.lone_step_ratio > 0:
+        if d[0] is not None and not d[3]:
             # A lone pass's plateau runs from her hind-on to her front-off; but a cow that
             # follows (or led) her unread can swap her front pair for her neighbour's within a
             # stride, so no transient marks it, and "1+1" weighs like one cow: the plateau
             # then holds two cows' stages, one of them swinging hard (two straddling cows).
             # Her own "2" is as steady as the crowd's kept stretch everywhere along it.
-            step = self._step_inside(ep, d[0])
-            if step is not None and step > self.params.lone_step_ratio:
+            step = self._steps_inside(ep, d[0])
+            if step is not None:
                 d = (None, d[1] + f"; but a {self._swing_window() / self.params.rate_hz:.1f} s "
                      f"stretch inside it steps by {step:.1f} x the halves tolerance (> "
                      f"lone_step_ratio {self.params.lone_step_ratio:g}): a stage no transient "
@@ -2055,8 +2055,8 @@ class Segmenter:
                    "the gap from the previous cow's read to hers allows that cow")
         elif ended is None and first_on and p.lone_step_ratio > 0 and any(
                 like_her(f) for f in mine[: n + 1]):
-            step = self._step_inside(ep, c)
-            other = step is not None and step > p.lone_step_ratio
+            step = self._steps_inside(ep, c)
+            other = step is not None
             why = (f"that cow came on first, and a stretch inside the last plateau steps by "
                    f"{step or 0.0:.1f} x the halves tolerance: a change of cow no transient marked")
         seen = ended is not None
@@ -2092,8 +2092,7 @@ class Segmenter:
         chosen = d[0]
         if chosen is None or chosen.core_end > ended:
             return None
-        step = self._step_inside(ep, chosen) if self.params.lone_step_ratio > 0 else None
-        if step is not None and step > self.params.lone_step_ratio:
+        if self._steps_inside(ep, chosen) is not None:
             return None
         keep = self._crowd_len()
         if chosen.core_start + keep < chosen.core_end:
@@ -2258,6 +2257,16 @@ class Segmenter:
         """
         sw = self._window_swings(ep, sub)
         return None if sw is None else float(sw[0].max()) / self.plateau_tolerances()[0]
+
+    def _steps_inside(self, ep: _Episode, sub: Subsection) -> float | None:
+        """:meth:`_step_inside` when it exceeds ``lone_step_ratio``: a stage no transient marked.
+
+        ``None`` when it does not, cannot be measured, or the test is off.
+        """
+        if not self.params.lone_step_ratio > 0:
+            return None
+        step = self._step_inside(ep, sub)
+        return step if step is not None and step > self.params.lone_step_ratio else None
 
     def learned(self) -> dict[str, float | int | bool | None]:
         """What the segmenter has learned of this scale and herd, for the technician.
@@ -2527,14 +2536,25 @@ class Segmenter:
         alt physics), 6 / 3 of her own hind-ons did.
         """
         p = self.params
-        phase = self.read_phase()
+        phase = self._timed_read_phase(ep, read_at)
         s = ep.sec_cut
-        if (not p.hind_on_phase_tol > 0 or phase is None or not phase > 0 or read_at is None
-                or not s + self._guard < read_at < k < b):
+        if phase is None or not read_at < k < b:
             return False
         own = read_at - s
         return (abs(own / (k - s) / phase - 1) <= p.hind_on_phase_tol
                 and b - k >= p.hind_on_read_ratio * own)
+
+    def _timed_read_phase(self, ep: _Episode, read_at: int | None) -> float | None:
+        """The learned read phase, when her read can time her hind-on by it; else ``None``.
+
+        That needs the timing on (``hind_on_phase_tol`` > 0), a phase learned, her read, and
+        her step-on seen before it (the section's cut, more than a guard before the read).
+        """
+        phase = self.read_phase()
+        if (not self.params.hind_on_phase_tol > 0 or phase is None or not phase > 0
+                or read_at is None or not ep.sec_cut + self._guard < read_at):
+            return None
+        return phase
 
     def _stillest(self, sub: Subsection) -> float:
         """Smallest standard deviation of the filtered load over ``min_alone_s`` in ``sub``, kg.
@@ -2639,13 +2659,11 @@ class Segmenter:
         later than that over (1 - ``hind_on_phase_tol``) is a next cow's whose read was
         missed. ``False`` when this cannot be told.
         """
-        p = self.params
-        phase = self.read_phase()
-        s = ep.sec_cut
-        if (not p.hind_on_phase_tol > 0 or phase is None or not phase > 0 or read_at is None
-                or not s + self._guard < read_at):
+        phase = self._timed_read_phase(ep, read_at)
+        if phase is None:
             return False
-        return start - s > (read_at - s) / phase / (1 - p.hind_on_phase_tol)
+        s = ep.sec_cut
+        return start - s > (read_at - s) / phase / (1 - self.params.hind_on_phase_tol)
 
     def _clip_core(self, ep: _Episode, sub: Subsection, first: int) -> Subsection:
         """``sub`` with its core starting no earlier than ``first`` (mean and std redone)."""
