@@ -68,9 +68,7 @@ like the cow:
   ends at least ``next_read_margin_rel`` of her own step-on-to-read time before the next
   cow's read (the next cow is on well before her ear reaches the antenna), or, when the next
   cow's step-on was not seen, ``unseen_step_on_margin_rel`` of it (1: in a crowd the next
-  cow walks at her pace, so she was on that long before her read; ``unseen_latency_slack``:
-  up to ``read_step_on_margin_s`` less, the readers' latency, for a stretch on one stage),
-  and, when another cow
+  cow walks at her pace, so she was on that long before her read), and, when another cow
   shared the platform, it weighs within ``crowd_tol_rel`` of her reference (stages of two
   cows' legs can match within ``weight_tol_rel``; she changes by a few per cent between
   milkings, and her lone passes carry a real change into her reference); otherwise
@@ -267,11 +265,6 @@ class SegmenterParams:
         The same margin when the next cow's step-on was not seen (the stretch's right end is
         then not marked by it), in [0, 1]: 1 = in a crowd the next cow walks at this cow's
         pace, so she was on for this cow's whole step-on-to-read time before her read.
-    unseen_latency_slack : bool
-        That margin, less ``read_step_on_margin_s`` (the reader's latency: either read can
-        come that much late, so her own step-on-to-read time measures the next cow's only to
-        within it), for a stretch on one stage: flat, or leaving the flatness tolerance only
-        by gait swings (:meth:`Segmenter._swings_only`).
     expected_read_gap_rel : float
         In a section that follows another cow's (a read before hers in the episode) whose
         section had a plateau weighing like that cow, the chosen interval must start within this
@@ -429,7 +422,6 @@ class SegmenterParams:
     swing_smooth_s: float = 0.25
     swing_smooth_gain: float = 2.0
     level_cut: bool = True
-    unseen_latency_slack: bool = True
     weigh_unread: bool = True
 
     def __post_init__(self) -> None:
@@ -2430,16 +2422,11 @@ class Segmenter:
         if right_kind == "tag" and own is not None and own > ep.sec_cut:
             rel = p.next_read_margin_rel if step_on_seen else p.unseen_step_on_margin_rel
             margin = int(rel * (own - ep.sec_cut))
-            slack = int(round(p.read_step_on_margin_s * p.rate_hz))
-            ends = (f"ends {(b - e) / p.rate_hz:.2f} s before the next cow's read, less than "
-                    f"{rel:g} x her own step-on-to-read time ({(own - ep.sec_cut) / p.rate_hz:.2f} s)")
-            if (e > b - margin and not step_on_seen and p.unseen_latency_slack
-                    and e <= b - margin + slack
-                    and (self._flat(ep, chosen) or self._swings_only(ep, chosen))):
-                reason += (f"; it {ends}, but by at most the reader's latency "
-                           f"(read_step_on_margin_s {p.read_step_on_margin_s:g} s) and on one stage")
-            elif e > b - margin:
-                return None, reason + f"; but it {ends}: the next cow may be on, not weighed"
+            if e > b - margin:
+                return None, (reason + f"; but it ends {(b - e) / p.rate_hz:.2f} s before the "
+                              f"next cow's read, less than {rel:g} x her own "
+                              f"step-on-to-read time ({(own - ep.sec_cut) / p.rate_hz:.2f} s): "
+                              "the next cow may be on, not weighed")
         h = self._halves(ep, s, e)
         level = ref if ref is not None else chosen.mean_kg
         split = self.plateau_tolerances(e - s)[0]
