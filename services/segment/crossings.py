@@ -93,20 +93,20 @@ like the cow:
   ``plateau_tol_rel`` of its median throughout; in a crowd its middle, not its right end, is
   kept (a swing change is only located to within its window, and a still stage can follow
   hers at a slow walk with no change at all);
-- a pass that every later look still refuses gets the swing cut's stretch after all when
-  its load left ``plateau_tol_rel`` of its median only by gait swings: averaged over
-  ``swing_smooth_s`` it stays within, and the averaging at least divides its largest
-  departure by ``swing_smooth_gain`` (a heavy or lively cow swings by 6-13 % at a walk,
-  and averaging a quarter of a second removes most of it; a pair of legs stepping on or off is
-  a lasting level change that averaging does not shrink). Its start must be a transient or
-  a swing change, not the section's start (her step-on or her read: that stage holds her
-  front pair, "1+1" in a crowd); when her step-on was seen, it must start no later than her
-  hind-on is due by the learned read phase (within ``hind_on_phase_tol``: a later one is
-  the next cow's, whose read was missed); and it must not reach into an unread follower's
-  plateau; a pass still refused gets the same look once more with the load also cut where its
-  mean over ``slow_detector_s`` moves by ``plateau_tol_rel`` (``level_cut``: her front pair
-  leaving as the next cow's steps on, "2" to "1+1", changes it by less than a pair of legs and
-  no transient marks it);
+- a pass that every later look still refuses gets the unmerged pieces' kept stretch, else
+  the swing cut's stretch, after all when its load left ``plateau_tol_rel`` of its median
+  only by gait swings: averaged over ``swing_smooth_s`` it stays within, and the averaging
+  at least divides its largest departure by ``swing_smooth_gain`` (a heavy or lively cow
+  swings by 6-13 % at a walk, and averaging a quarter of a second removes most of it; a pair
+  of legs stepping on or off is a lasting level change that averaging does not shrink). Its
+  start must be a transient or a swing change, not the section's start (her step-on or her
+  read: that stage holds her front pair, "1+1" in a crowd); when her step-on was seen, it
+  must start no later than her hind-on is due by the learned read phase (within
+  ``hind_on_phase_tol``: a later one is the next cow's, whose read was missed); and it must
+  not reach into an unread follower's plateau; a pass still refused gets the same look once
+  more with the load also cut where its mean over ``slow_detector_s`` moves by
+  ``plateau_tol_rel`` (``level_cut``: her front pair leaving as the next cow's steps on, "2"
+  to "1+1", changes it by less than a pair of legs and no transient marks it);
 - a crowded pass still refused gets a last look for her "2" as the one still stretch that
   weighs like her (``_still_stage``): the stillest ``min_alone_s`` window within
   ``weight_tol_rel`` of her reference, grown over its still neighbours, is taken when every
