@@ -1,10 +1,11 @@
 """A look's stretch, refused as not flat only because of gait swings, is weighed after all.
 
 The looks are the unmerged pieces' and the swing cut's. A heavy or lively cow standing alone
-swings by 6-13 % of her weight within a stride, more than the flatness tolerance; averaged over a quarter of a second the swing is
-gone, while a pair of legs stepping on or off stays. The sessions are development sessions of
-the ``walkweigh evaluate`` layout (seed < 1000), segmented with the true weights as
-references; each test checks the truth first, so a simulator change shows as a broken premise.
+swings by 6-13 % of her weight within a stride, more than the flatness tolerance; averaged over
+a quarter of a second the swing is gone, while a pair of legs stepping on or off stays. The
+sessions are development sessions of the ``walkweigh evaluate`` layout (seed < 1000), segmented
+with the true weights as references; each test checks the truth first, so a simulator change
+shows as a broken premise.
 """
 
 from __future__ import annotations
