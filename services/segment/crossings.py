@@ -1745,7 +1745,7 @@ class Segmenter:
             # swing does (see swing_shift_curve). Cut there too and take the stretch that
             # weighs closest to her, if no other comes close and it is flat throughout.
             d3 = self._decide(ep, b, right_kind, ref, read_at, merge=True, swing=True)
-            whole = self._whole(*d3[:3])
+            whole = self._whole(d3[0], d3[2])
             if whole is not None and self._flat(ep, whole):
                 d = (d3[0], f"cut where the swing changes (first: {d[1]}): {d3[1]}", *d3[2:])
             else:
@@ -1771,7 +1771,7 @@ class Segmenter:
             # transient and no swing change marks her front pair leaving as the next cow's
             # steps on, "2" to "1+1"), judged like the swing cut's stretch
             d5 = self._decide(ep, b, right_kind, ref, read_at, merge=True, swing=True, levels=True)
-            whole = self._whole(*d5[:3])
+            whole = self._whole(d5[0], d5[2])
             if (whole is not None
                     and (self._flat(ep, whole) or self._swung_alone(ep, whole, read_at))
                     and self._clear_of_follower(ep, d5[0], first_mine, ref, read_at, right_kind)):
@@ -2560,8 +2560,7 @@ class Segmenter:
         return f[np.isfinite(f)] - ep.zero_kg
 
     @staticmethod
-    def _whole(chosen: Subsection | None, reason: str,
-               mine: list[Subsection]) -> Subsection | None:
+    def _whole(chosen: Subsection | None, mine: list[Subsection]) -> Subsection | None:
         """The subsection of ``mine`` that ``chosen`` (a look's kept stretch) was cut from."""
         if chosen is None:
             return None
@@ -2620,11 +2619,11 @@ class Segmenter:
         :meth:`_flat` judges every sample; a heavy or lively cow standing alone swings by
         6-13 % of her weight within a stride (development seeds), more than the tolerance.
         A pair of legs stepping on or off moves the level for good, which averaging does not
-        undo; a swing averages out. So: the moving mean over ``swing_smooth_s`` stays within the flatness
-        tolerance of the median, and its largest departure is at most 1 /
-        ``swing_smooth_gain`` of the load's own (on development seeds 1-40, a slow "1+1",
-        as quiet as her "2", leaves the tolerance by a few tenths of a per cent, and
-        averaging hardly shrinks that).
+        undo; a swing averages out. So: the moving mean over ``swing_smooth_s`` stays within
+        the flatness tolerance of the median, and its largest departure is at most 1 /
+        ``swing_smooth_gain`` of the load's own (on development seeds 1-40, a slow "1+1", as
+        quiet as her "2", leaves the tolerance by a few tenths of a per cent, and averaging
+        hardly shrinks that).
         """
         p = self.params
         w = int(round(p.swing_smooth_s * p.rate_hz))
