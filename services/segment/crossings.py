@@ -2111,14 +2111,16 @@ class Segmenter:
 
         The section is the episode's first, so it starts where the load came on. A cow
         comes on with her front pair, then her hind pair (§5.2: "1" - "2"): her "2" is the
-        first acceptable plateau not followed by a rise of a pair of legs (more than
-        ``_TWO_COWS_MIN`` times it), with only lighter stages before it (under
-        ``_ONE_PAIR_MAX`` of it), the longest of them her front pair (``_PAIR_SHARE``), and
-        she weighs like a cow of the herd (``_HERD_SPAN``). Her hind-on is sure, her end is
-        not (her front pair can leave as the read cow's comes on, with no transient): the
-        ``min_alone_s - 2 * edge_guard_s`` from where the load reaches the level of her
-        first ``min_alone_s`` is kept, its halves must weigh alike, and it must end before
-        the read cow's read (she is not alone before it, so it is not her "2").
+        first acceptable plateau after the first stage that is not followed by a rise of a
+        pair of legs (more than ``_TWO_COWS_MIN`` times it) and has only lighter stages
+        before it (under ``_ONE_PAIR_MAX`` of it: a slow cow's front pair can stand long
+        enough to be an acceptable plateau itself), the longest of them her front pair
+        (``_PAIR_SHARE``), and she weighs like a cow of the herd (``_HERD_SPAN``). Her
+        hind-on is sure, her end is not (her front pair can leave as the read cow's comes
+        on, with no transient): the ``min_alone_s - 2 * edge_guard_s`` from where the load
+        reaches the level of her first ``min_alone_s`` is kept, its halves must weigh alike,
+        and it must end before the read cow's read (she is not alone before it, so it is not
+        her "2").
 
         Returns that stretch and the end of the leader's "2" (at most the read: the end of
         her crossing); ``None`` when the load does not show her so.
@@ -2132,15 +2134,20 @@ class Segmenter:
             nxt = next((t for t in subs[k + 1:] if t.end - t.start >= half), None)
             return nxt is not None and nxt.mean_kg >= _TWO_COWS_MIN * subs[k].mean_kg
 
-        n = next((k for k, s in enumerate(subs) if self.cost.judge(s, None)[0]
-                  and s.mean_kg > p.empty_threshold_kg and not rises(k)), None)
-        if not n:  # none, or the first: she did not come on with her front pair
+        def lighter_before(k: int) -> bool:  # only her front pair (and less) came on before
+            return all(math.isfinite(s.mean_kg) and s.mean_kg < _ONE_PAIR_MAX * subs[k].mean_kg
+                       for s in subs[:k])
+
+        # not the first stage: she came on with her front pair (a slow cow's can be an
+        # acceptable plateau of its own, lighter than her "2")
+        n = next((k for k, s in enumerate(subs) if k > 0 and self.cost.judge(s, None)[0]
+                  and s.mean_kg > p.empty_threshold_kg and not rises(k) and lighter_before(k)),
+                 None)
+        if n is None:
             return None
         c = subs[n]
         front = max(subs[:n], key=lambda s: s.end - s.start)
-        if not (all(math.isfinite(s.mean_kg) and s.mean_kg < _ONE_PAIR_MAX * c.mean_kg
-                    for s in subs[:n])
-                and _PAIR_SHARE[0] * c.mean_kg <= front.mean_kg <= _PAIR_SHARE[1] * c.mean_kg
+        if not (_PAIR_SHARE[0] * c.mean_kg <= front.mean_kg <= _PAIR_SHARE[1] * c.mean_kg
                 and _HERD_SPAN * ref <= c.mean_kg <= ref / _HERD_SPAN):
             return None
         # the core of a stretch merged with a later stage that weighs alike sits at that

@@ -173,6 +173,32 @@ def test_sessions_where_every_cow_was_read_give_no_untagged_crossing():
     assert checked >= 15
 
 
+@pytest.mark.parametrize(("session", "herd_seed", "group", "unread", "physics"), [
+    # cow 4 (616 kg, 0.49 m/s) steps onto the empty platform unread and leads cow 5; her
+    # front pair stands 2.7 s on its own
+    (24022, 24, 2, 4, "default"),
+    # cow 3 (800 kg, 0.49 m/s) leads cow 4 unread, her front pair on its own for 1.9 s
+    (2000, 2, 0, 3, "alt"),
+])
+def test_a_slow_leaders_front_pair_is_not_taken_for_her_two(session, herd_seed, group, unread,
+                                                            physics):
+    # A slow cow's front pair stands long enough to be an acceptable plateau of its own: it
+    # weighs about half of her, and her "2" is the first plateau that only lighter stages
+    # precede, not that first stage.
+    from services.evaluation import PHYSICS
+
+    s, out = _sim_crossings(session, herd_seed, group, SimParams(**PHYSICS[physics]))
+    u, t = s.cows[unread], s.cows[unread + 1]
+    assert unread == 0 or s.cows[unread - 1].t_off_s < u.t_on_s  # she came onto an empty platform
+    assert u.alone_full_s[0][0] - u.t_on_s >= 1.5  # her front pair stood on alone
+    c = _her_untagged_crossing(s, out, u, t)  # in her alone stage, within 1 %
+    assert f"led {t.tag} onto the platform" in c.reason
+    assert c.t_end_ns <= s.t0_ns + t.tag_read_times_s[0] * 1e9  # before the read cow's read
+    _, off = _sim_crossings(session, herd_seed, group, SimParams(**PHYSICS[physics]),
+                            weigh_unread=False)
+    assert not [x for x in _untagged(off) if _in_alone(x, s, u)]
+
+
 def test_a_cow_standing_on_her_front_legs_is_not_an_unread_leader():
     # Development session 12031 of the alt physics: cow 0 stands with her front legs on for
     # several seconds before backing off; her front pair (285 kg) is a long flat plateau
