@@ -698,6 +698,12 @@ class _Episode:
     sec_read: int | None = None  # index of the section cow's own (first) tag read
     prev_read: int | None = None  # the previous section's cow's read in this episode, if any
     sec_alone_seen: bool = False  # the closed section had a plateau that weighs like its cow
+    unread_leader: bool = False  # a cow whose read was missed led the episode (found in its first section)
+
+    @property
+    def crowd(self) -> bool:
+        """Another cow shared the platform: a second read, or an unread leader found."""
+        return self.n_reads >= 2 or self.unread_leader
 
 
 @dataclass
@@ -1489,7 +1495,7 @@ class Segmenter:
                 if hind_on is None:
                     hind_on = k
         b_mine = b_cut  # her stretch ends here
-        if right_kind == "tag" and b_cut == b and ep.n_reads >= 2 and near:
+        if right_kind == "tag" and b_cut == b and ep.crowd and near:
             # no rise shows the next cow's step-on (her front legs left as the next cow's
             # stepped on, and "1+1" weighs like one cow), but this antenna reads a tag as its
             # cow steps on (read_phase): the next cow's read marks it, up to the reader's
@@ -1510,7 +1516,7 @@ class Segmenter:
             # alone with four legs before the read -- in the first section of an episode too,
             # where a cow whose read was missed may have stood alone before her
             mine = [self._clip_core(ep, sub, read_at + self._guard) for sub in mine]
-        crowded = ep.n_reads >= 2
+        crowded = ep.crowd
         chosen, reason = self._choose(mine, ref, crowded, follows=ep.sec_left == "tag",
                                       stillness=self._stillest if swing else None,
                                       first_on=first_on)
@@ -1722,6 +1728,10 @@ class Segmenter:
             leader = self._unread_leader(ep, ref, read_at, b, right_kind)
         if leader is None:  # (the load came on with the leader: her own phase is not known)
             self._learn_read_phase(ep, b, ref)  # her own read counts for her own section too
+        else:
+            # she came on behind the leader, not onto the empty platform: she stepped on no
+            # earlier than where the leader's "2" ended, and is judged as a cow in a crowd
+            ep.sec_cut, ep.unread_leader = leader[1], True
         d = self._decide(ep, b, right_kind, ref, read_at, merge=True)
         swung = None  # a look's choice refused as not flat only by gait swings
         first_mine, first_ref = d[2], ref

@@ -199,6 +199,39 @@ def test_a_slow_leaders_front_pair_is_not_taken_for_her_two(session, herd_seed, 
     assert not [x for x in _untagged(off) if _in_alone(x, s, u)]
 
 
+@pytest.mark.parametrize(("session", "herd_seed", "group", "read", "physics"), [
+    # cow 2 (605 kg) behind cow 1 (653 kg), unread: as a lone cow, two full-weight plateaus
+    (21010, 21, 1, 2, "default"),
+    # cow 1 (604 kg) behind cow 0: as a lone cow, her plateau ran back into the "1+1" (+1.3 %)
+    (31001, 31, 0, 1, "default"),
+    # cow 3 (717 kg, 0.18 m/s) behind cow 2: as a lone cow, her step-on-to-read time was
+    # measured from the leader's step-on (14.9 s), too long to end before the next read
+    (9081, 9, 8, 3, "default"),
+    (18042, 18, 4, 5, "alt"),
+    (34071, 34, 7, 2, "alt"),
+])
+def test_a_read_cow_behind_an_unread_leader_is_judged_as_in_a_crowd(session, herd_seed, group,
+                                                                  read, physics):
+    # Once the unread leader is found, the read cow did not come onto the empty platform:
+    # she stepped on no earlier than where the leader's "2" ended, the section holds two
+    # cows, and her "2" is the crowd's (§5.2: the rightmost), not a lone cow's.
+    from services.evaluation import PHYSICS
+
+    params = SimParams(**PHYSICS[physics])
+    s, out = _sim_crossings(session, herd_seed, group, params)
+    u, t = s.cows[read - 1], s.cows[read]
+    assert read - 1 == 0 or s.cows[read - 2].t_off_s < u.t_on_s  # she led onto an empty platform
+    _her_untagged_crossing(s, out, u, t)  # the leader, in her alone stage, within 1 %
+    host = next(x for x in out if x.tag == t.tag)
+    assert host.status != "unweighable" and _in_alone(host, s, t), host.reason
+    assert abs(host.samples_kg.mean() / t.weight_kg - 1) < 0.01
+    assert host.crowded and "crowded: only the rightmost" in host.reason
+    # without the leader found she is judged as a lone cow: not weighed in her alone stage
+    _, off = _sim_crossings(session, herd_seed, group, params, weigh_unread=False)
+    before = next(x for x in off if x.tag == t.tag)
+    assert before.status == "unweighable" or not _in_alone(before, s, t)
+
+
 def test_a_cow_standing_on_her_front_legs_is_not_an_unread_leader():
     # Development session 12031 of the alt physics: cow 0 stands with her front legs on for
     # several seconds before backing off; her front pair (285 kg) is a long flat plateau
