@@ -2121,8 +2121,10 @@ class Segmenter:
 
         The section is the episode's first, so it starts where the load came on. A cow
         comes on with her front pair, then her hind pair (§5.2: "1" - "2"): her "2" is the
-        first acceptable plateau after the first stage that is not followed by a rise of a
-        pair of legs (more than ``_TWO_COWS_MIN`` times it) and has only lighter stages
+        first acceptable plateau after the first stage that is not followed by the rise of
+        her hind pair (to at least 1 / ``_PAIR_SHARE[1]`` times it: her front pair carries
+        at most that share of her; the read cow's front pair stepping on after the leader's
+        "2" can add less, a pair's share of a lighter cow) and has only lighter stages
         before it (under ``_ONE_PAIR_MAX`` of it: a slow cow's front pair can stand long
         enough to be an acceptable plateau itself), the longest of them her front pair
         (``_PAIR_SHARE``), and she weighs like a cow of the herd (``_HERD_SPAN``). Her
@@ -2142,7 +2144,7 @@ class Segmenter:
 
         def rises(k: int) -> bool:
             nxt = next((t for t in subs[k + 1:] if t.end - t.start >= half), None)
-            return nxt is not None and nxt.mean_kg >= _TWO_COWS_MIN * subs[k].mean_kg
+            return nxt is not None and nxt.mean_kg * _PAIR_SHARE[1] >= subs[k].mean_kg
 
         def lighter_before(k: int) -> bool:  # only her front pair (and less) came on before
             return all(math.isfinite(s.mean_kg) and s.mean_kg < _ONE_PAIR_MAX * subs[k].mean_kg

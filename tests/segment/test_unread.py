@@ -199,6 +199,30 @@ def test_a_slow_leaders_front_pair_is_not_taken_for_her_two(session, herd_seed, 
     assert not [x for x in _untagged(off) if _in_alone(x, s, u)]
 
 
+@pytest.mark.parametrize(("session", "herd_seed", "group", "unread"), [
+    # cow 3 (633 kg) leads cow 4 (751 kg) unread: the stage after cow 3's "2", with cow 4's
+    # front pair stepping on, weighs about 1.3 x her "2"
+    (24052, 24, 5, 3),
+    # cow 3 (591 kg) leads cow 4 (800 kg) unread: about 1.34 x
+    (30042, 30, 4, 3),
+])
+def test_the_read_cows_step_on_after_a_leaders_two_is_not_her_hind_pairs(session, herd_seed,
+                                                                         group, unread):
+    # A leader's front pair is followed by her hind pair's rise, to at least 1 / 0.7 of it
+    # (her front pair carries at most 0.7 of her); the read cow's front pair coming on after
+    # the leader's "2" adds less, so that "2" is not taken for a front pair.
+    from services.evaluation import ALT_PHYSICS
+
+    s, out = _sim_crossings(session, herd_seed, group, SimParams(**ALT_PHYSICS))
+    u, t = s.cows[unread], s.cows[unread + 1]
+    assert s.cows[unread - 1].t_off_s < u.t_on_s and t.weight_kg > u.weight_kg  # the situation
+    c = _her_untagged_crossing(s, out, u, t)  # in her alone stage, within 1 %
+    assert f"led {t.tag} onto the platform" in c.reason
+    _, off = _sim_crossings(session, herd_seed, group, SimParams(**ALT_PHYSICS),
+                            weigh_unread=False)
+    assert not [x for x in _untagged(off) if _in_alone(x, s, u)]
+
+
 @pytest.mark.parametrize(("session", "herd_seed", "group", "read", "physics"), [
     # cow 2 (605 kg) behind cow 1 (653 kg), unread: as a lone cow, two full-weight plateaus
     (21010, 21, 1, 2, "default"),
