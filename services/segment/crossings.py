@@ -1812,9 +1812,9 @@ class Segmenter:
         if (self.params.weigh_unread and first_ref is not None and read_at is not None
                 and right_kind == "empty"):
             follower = self._unread_follower(ep, first_mine, first_ref, chosen, read_at)
-            if (follower is not None and follower[3] and chosen is None and ref is not None
+            if (follower is not None and chosen is None and ref is not None
                     and self._first_on(ep, first_mine, ref, read_at)):
-                redo = self._before_follower(ep, follower[1], ref, read_at)
+                redo = self._before_follower(ep, follower, ref, read_at)
                 if redo is not None:
                     chosen, plateau_s = redo[0], redo[5]
                     reason += f"; judged again up to where the unread follower came on: {redo[1]}"
@@ -2072,35 +2072,50 @@ class Segmenter:
         kept = self._clip_core(ep, c, first)
         return (kept, ended, why, seen) if self._halves_agree(ep, kept) else None
 
-    def _before_follower(self, ep: _Episode, ended: int, ref: float,
+    def _before_follower(self, ep: _Episode, follower: tuple, ref: float,
                          read_at: int | None) -> tuple | None:
-        """The read cow's choice in her section up to ``ended``, where her unread follower came on.
+        """The read cow's choice in her section before her unread follower came on.
 
         For a read cow refused in the whole section (two full-weight plateaus, a stage no
         transient marked) who came onto the empty platform first (:meth:`_first_on`), when
-        a stage of two cows' legs or of one pair showed the change of cow that
-        :meth:`_unread_follower` found: her "2" lies before it. (Behind another cow that
-        stage and the last plateau can be the previous cow's overlap and her own "2", and
-        the queue sign alone does not say where the change of cow is: a slow cow that stood
-        long gives it on her own "2".) The section is judged again up to ``ended``, and a
-        lone pass's test of a stage no transient marked (``lone_step_ratio``) still applies
-        to the whole stretch chosen. Where the follower's front pair came on need not show:
-        when the read cow's front pair left at that moment, the "1+1" of the two weighs like
-        her and runs on to ``ended``; so only the leftmost ``min_alone_s - 2 * edge_guard_s``
-        from her own hind-on is kept (as when the next cow's step-on is not seen). Returns
-        the decision as ``_decide`` does, or ``None`` when nothing before ``ended`` is hers.
+        :meth:`_unread_follower` found the cow that followed her (``follower``, as it
+        returns): her "2" lies before the follower's. (Behind another cow a stage of two
+        cows' legs or of one pair and the last plateau can be the previous cow's overlap and
+        her own "2", and the queue sign alone does not say where the change of cow is: a
+        slow cow that stood long gives it on her own "2".) Where the follower's front pair
+        came on need not show: when the read cow's front pair left at that moment, the "1+1"
+        of the two weighs like her and runs on to the change of cow; so only the leftmost
+        ``min_alone_s - 2 * edge_guard_s`` from her own hind-on is kept (as when the next
+        cow's step-on is not seen).
+
+        - When a stage between the two showed the change of cow, the section is judged again
+          up to it, and a lone pass's test of a stage no transient marked
+          (``lone_step_ratio``) still applies to the whole stretch chosen.
+        - When none did (the follower was told by the queue or by a step inside the last
+          plateau), the change of cow lies inside that plateau, which then starts with her
+          own "2": the section is judged again up to the follower's kept stretch, and the
+          test of a stage no transient marked and the halves apply to the stretch kept.
+
+        Returns the decision as ``_decide`` does, or ``None`` when nothing before the
+        follower is hers.
         """
+        kept, ended, _, seen = follower
+        if not seen:
+            ended = kept.core_start
         d = self._decide(ep, ended, "clip", ref, read_at, merge=True)
         chosen = d[0]
         if chosen is None or chosen.core_end > ended:
             return None
-        if self._steps_inside(ep, chosen) is not None:
+        if seen and self._steps_inside(ep, chosen) is not None:
             return None
         keep = self._crowd_len()
         if chosen.core_start + keep < chosen.core_end:
             chosen = self._recore(ep, replace(chosen, core_end=chosen.core_start + keep))
             d = (chosen, d[1] + "; kept on the leftmost min_alone_s-long stretch after her own "
                  "hind-on", d[2], d[3], d[4], keep / self.params.rate_hz, *d[6:])
+        if not seen and (self._steps_inside(ep, chosen) is not None
+                         or not self._halves_agree(ep, chosen)):
+            return None
         return d
 
     @staticmethod

@@ -146,6 +146,40 @@ def test_a_leader_refused_in_her_section_is_weighed_before_her_unread_follower(
     assert next(x for x in off if x.tag == t.tag).status == "unweighable"
 
 
+@pytest.mark.parametrize(("session", "herd_seed", "group", "read", "physics"), [
+    # cow 0 (731 kg, 0.31 m/s) leads; cow 1 (736 kg) follows unread; one plateau holds both
+    # cows' "2" and the "1+1" between, and a stretch inside it steps
+    (17022, 17, 2, 0, "default"),
+    # cow 3 (591 kg) leads, cow 4 (800 kg) follows unread
+    (30042, 30, 4, 3, "default"),
+    (2030, 2, 3, 0, "alt"),
+])
+def test_a_leader_is_weighed_before_a_follower_no_stage_showed(session, herd_seed, group, read,
+                                                               physics):
+    # The follower was told by a step inside the last plateau, not by a stage between the two
+    # cows: the change of cow lies inside that plateau, which starts with the read cow's own
+    # "2" from her hind-on; she is judged again up to the follower's kept stretch.
+    from services.evaluation import PHYSICS
+
+    params = SimParams(**PHYSICS[physics])
+    s, out = _sim_crossings(session, herd_seed, group, params)
+    t, u = s.cows[read], s.cows[read + 1]
+    assert t.tag_read_times_s and not u.tag_read_times_s and u.t_on_s < t.t_off_s  # the premise
+    assert read == 0 or s.cows[read - 1].t_off_s < t.t_on_s  # she came onto an empty platform
+    c = _her_untagged_crossing(s, out, u, t)  # the follower, in her alone stage, within 1 %
+    assert "a change of cow no transient marked" in c.reason
+    host = next(x for x in out if x.tag == t.tag)
+    assert host.status == "ok" and _in_alone(host, s, t), host.reason
+    assert abs(host.samples_kg.mean() / t.weight_kg - 1) < 0.01
+    assert "judged again up to where the unread follower came on" in host.reason
+    assert "leftmost min_alone_s-long stretch after her own hind-on" in host.reason
+    assert host.end - host.start == 80
+    # without the follower found she is refused: a stage no transient marked
+    _, off = _sim_crossings(session, herd_seed, group, params, weigh_unread=False)
+    before = next(x for x in off if x.tag == t.tag)
+    assert before.status == "unweighable" and "a stage no transient marked" in before.reason
+
+
 def test_a_read_cow_behind_another_is_not_judged_again_before_a_follower():
     # Development session 8081: cow 4 (662 kg) follows cow 3; cow 5 (660 kg) follows her
     # unread. Behind another cow, a stage that weighs like her, one of two cows' legs and a
