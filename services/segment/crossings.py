@@ -149,11 +149,14 @@ like the cow:
   the episode's first) whose "2" comes on from the empty platform with her front pair and
   ends before the read cow's read (the read cow is not alone before it). Her stretch is
   the crowd's ``min_alone_s`` at the end that a transient makes sure (the follower's
-  front-off, the leader's hind-on); its halves must weigh alike. The read cow's own choice
-  stands, unless she was refused in the whole section, came onto the empty platform first,
-  and a stage of two cows' legs or of one pair showed the follower: she is then judged again
-  up to there, on the crowd's stretch from her own hind-on (the follower's step-on can hide
-  in a "1+1"); such a section teaches neither the read's phase nor a lone cow's swing;
+  front-off, the leader's hind-on); its halves must weigh alike. Behind a leader found so,
+  the read cow is judged as a cow in a crowd whose step-on came no earlier than where the
+  leader's "2" ended. Beside a follower, the read cow's own choice stands, unless she was
+  refused in the whole section and came onto the empty platform first: she is then judged
+  again before the follower, on the crowd's stretch from her own hind-on (the follower's
+  step-on can hide in a "1+1") -- up to where a stage of two cows' legs or of one pair
+  showed the follower, or, when none did, up to the follower's kept stretch; such a
+  section teaches neither the read's phase nor a lone cow's swing;
 - how much a lone cow's load swings is learned from the lone passes and episode leaders
   (``plateau_tolerances``): a herd or scale whose cows swing more alone than the one-plateau
   checks were set for (``lone_split_ref``, ``lone_flat_ref``) gets their tolerances scaled
