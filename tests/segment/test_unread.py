@@ -118,6 +118,17 @@ def test_an_unread_follower_with_no_stage_between_her_and_the_read_cow_is_weighe
         assert "1+2" not in host.stages and "2+1" not in host.stages
 
 
+def _judged_again_before_her_follower(s, out, t) -> None:
+    """Read cow ``t`` was judged again before her unread follower, and weighed in her alone stage."""
+    host = next(x for x in out if x.tag == t.tag)
+    assert host.status == "ok" and _in_alone(host, s, t), host.reason
+    assert abs(host.samples_kg.mean() / t.weight_kg - 1) < 0.01
+    assert "judged again up to where the unread follower came on" in host.reason
+    # her right end may be the "1+1" of the two: the crowd's stretch from her hind-on is kept
+    assert "leftmost min_alone_s-long stretch after her own hind-on" in host.reason
+    assert host.end - host.start == 80
+
+
 @pytest.mark.parametrize(("session", "herd_seed", "group", "read"), [
     # cow 1 (558 kg) leads the episode; cow 2 (572 kg) follows unread: three plateaus weigh
     # like cow 1 with two cows' legs between them, so the section "holds two cows"
@@ -134,13 +145,7 @@ def test_a_leader_refused_in_her_section_is_weighed_before_her_unread_follower(
     assert t.tag_read_times_s and not u.tag_read_times_s and u.t_on_s < t.t_off_s  # the premise
     assert read == 0 or s.cows[read - 1].t_off_s < t.t_on_s  # she came onto an empty platform
     _her_untagged_crossing(s, out, u, t)  # the follower, in her alone stage, within 1 %
-    host = next(x for x in out if x.tag == t.tag)
-    assert host.status == "ok" and _in_alone(host, s, t), host.reason
-    assert abs(host.samples_kg.mean() / t.weight_kg - 1) < 0.01
-    assert "judged again up to where the unread follower came on" in host.reason
-    # her right end may be the "1+1" of the two: the crowd's stretch from her hind-on is kept
-    assert "leftmost min_alone_s-long stretch after her own hind-on" in host.reason
-    assert host.end - host.start == 80
+    _judged_again_before_her_follower(s, out, t)
     # without the follower found, the whole section is judged and she is refused
     _, off = _sim_crossings(session, herd_seed, group, weigh_unread=False)
     assert next(x for x in off if x.tag == t.tag).status == "unweighable"
@@ -168,12 +173,7 @@ def test_a_leader_is_weighed_before_a_follower_no_stage_showed(session, herd_see
     assert read == 0 or s.cows[read - 1].t_off_s < t.t_on_s  # she came onto an empty platform
     c = _her_untagged_crossing(s, out, u, t)  # the follower, in her alone stage, within 1 %
     assert "a change of cow no transient marked" in c.reason
-    host = next(x for x in out if x.tag == t.tag)
-    assert host.status == "ok" and _in_alone(host, s, t), host.reason
-    assert abs(host.samples_kg.mean() / t.weight_kg - 1) < 0.01
-    assert "judged again up to where the unread follower came on" in host.reason
-    assert "leftmost min_alone_s-long stretch after her own hind-on" in host.reason
-    assert host.end - host.start == 80
+    _judged_again_before_her_follower(s, out, t)
     # without the follower found she is refused: a stage no transient marked
     _, off = _sim_crossings(session, herd_seed, group, params, weigh_unread=False)
     before = next(x for x in off if x.tag == t.tag)
