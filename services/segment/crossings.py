@@ -2692,17 +2692,15 @@ class Segmenter:
         """``sub`` with its core starting no earlier than ``first`` (mean and std redone)."""
         if sub.core_start >= first:
             return sub
-        j0 = min(first, sub.core_end)
-        core = np.array(self._f[j0 - self._base : sub.core_end - self._base]) - ep.zero_kg
-        core = core[np.isfinite(core)]
+        clipped = replace(sub, core_start=min(first, sub.core_end))
+        core = self._core_load(ep, clipped)
         if not core.size:
-            return replace(sub, core_start=j0, core_end=j0)
-        return replace(sub, core_start=j0, mean_kg=float(core.mean()), std_kg=float(core.std()))
+            return replace(clipped, core_end=clipped.core_start)
+        return replace(clipped, mean_kg=float(core.mean()), std_kg=float(core.std()))
 
     def _recore(self, ep: _Episode, sub: Subsection) -> Subsection:
         """``sub`` with mean and std recomputed over its (changed) core."""
-        core = np.array(self._f[sub.core_start - self._base : sub.core_end - self._base])
-        core = core[np.isfinite(core)] - ep.zero_kg
+        core = self._core_load(ep, sub)
         if not core.size:
             return sub
         return replace(sub, mean_kg=float(core.mean()), std_kg=float(core.std()))
