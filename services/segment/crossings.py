@@ -245,6 +245,9 @@ class SegmenterParams:
     zero_tau_s : float
         Window of the automatic zero tracking: the zero is the mean filtered load of the last
         this-many seconds of empty platform (of all the empty samples seen, at first), s, > 0.
+        An empty sample joins it only once a filter window and ``edge_guard_s`` of empty
+        platform followed it: the filtered load of a landing hoof is below
+        ``empty_threshold_kg`` for that long before the load counts as on.
     start_zero_s : float
         The zero the tracking starts from: the median filtered load of the first this-many
         seconds, if that stretch is steady (peak to peak within half ``empty_threshold_kg``),
@@ -865,6 +868,10 @@ class Segmenter:
         self._slow = int(round(p.slow_s * p.rate_hz))
         self._pad = 2 * self._ld + self._hold
         self._zero_sum = BlockWindowSum(max(1, int(round(p.zero_tau_s * p.rate_hz))))
+        # empty samples wait this long before joining the zero (see _empty): a filter window
+        # and an edge guard, the rise of a landing hoof's filtered load below the threshold
+        self._zero_lag = self._lf + self._guard
+        self._zero_pending = np.zeros(0)
         self._gap_ns = int(round(p.gap_s * 1e9))
         self._late_ns = int(round(p.tag_lateness_s * 1e9))
         self._early_ns = int(round(p.tag_early_s * 1e9))
@@ -1214,7 +1221,8 @@ class Segmenter:
 
         Occupied from the first sample ``empty_threshold_kg`` or more above the zero; empty
         again after ``empty_hold_s`` below it (the episode ends where that stretch began); a
-        NaN (gap) ends an episode.  The automatic zero is updated by empty samples only.
+        NaN (gap) ends an episode.  The automatic zero is updated by empty samples only
+        (see ``_empty``).
         """
         thr = self.params.empty_threshold_kg
         stop = self._occ_frontier()
@@ -1227,6 +1235,7 @@ class Segmenter:
             m = int(np.argmax(nan)) if nan.any() else f.size
             ep = self._episodes[-1] if self._episodes and self._episodes[-1].end is None else None
             if m == 0:
+                self._zero_pending = np.zeros(0)  # a gap: what waited joins no zero
                 if ep is not None:
                     ep.end, ep.right = j, ("flush" if self._flushed and j >= self._n - self._df
                                            else "gap")
@@ -1278,19 +1287,40 @@ class Segmenter:
         return g.size
 
     def _empty(self, j: int, f: np.ndarray, thr: float) -> int:
-        """Consume empty samples (tracking the zero) until a load comes on; open its episode."""
+        """Consume empty samples (tracking the zero) until a load comes on; open its episode.
+
+        A sample joins the zero only once ``_zero_lag`` more samples below the threshold have
+        followed it: the filtered load of a hoof landing rises for a filter window and more
+        before it reaches ``empty_threshold_kg``, and those samples are load, not zero (over
+        the zero's window they would read every weight about half a kilogram light).
+        """
+        g = np.concatenate((self._zero_pending, f))
+        P, n, G = self._zero_pending.size, f.size, self._zero_lag
         trial = self._zero_sum.copy()
         seen = trial.count
-        zeros = trial.update(f) / trial.counts(seen, f.size)
-        before = np.concatenate(([self._zero], zeros[:-1]))  # the zero each sample is judged by
+        m = max(0, P + n - G)  # samples of g that may join the zero by the end of f
+        zeros = trial.update(g[:m]) / trial.counts(seen, m) if m else np.zeros(0)
+        # each sample f[i] is judged by the zero of the samples before it that had joined it,
+        # g[: P + i - G]; before any joined, by the zero kept so far
+        idx = np.arange(n) + P - G - 1
+        before = np.full(n, self._zero)
+        if m:
+            before[idx >= 0] = zeros[idx[idx >= 0]]
         on = f - before >= thr
         if not on.any():
-            self._zero_sum, self._zero, self._state = trial, float(zeros[-1]), "empty"
+            self._zero_sum, self._state = trial, "empty"
+            if m:
+                self._zero = float(zeros[-1])
+            self._zero_pending = g[m:].copy()
             return f.size
         k = int(np.argmax(on))
+        keep = max(0, P + k - G)  # what had joined the zero when the load came on
+        if keep:
+            self._zero_sum.update(g[:keep])
+            self._zero = float(zeros[keep - 1])
+        self._zero_pending = np.zeros(0)
         if k:
-            self._zero_sum.update(f[:k])
-            self._zero, self._state = float(zeros[k - 1]), "empty"
+            self._state = "empty"
         left = "empty" if self._state == "empty" else "gap"
         self._episodes.append(_Episode(start=j + k, left=left, zero_kg=self._zero,
                                        sec_start=j + k, sec_cut=j + k, sec_t_ns=self._time(j + k),

@@ -7,9 +7,12 @@ alone) before the crossings, so a simulator change shows as a broken premise, no
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from services.acquire.simulator import SimParams
+from services.estimate.core import DEFAULT_METHOD
+from services.estimate.weigh import weigh
 from services.segment.crossings import SegmenterParams
 from services.segment.stream import SegmentStream
 from shared.config import SegmentSettings
@@ -39,7 +42,10 @@ def _her_untagged_crossing(s, out, u, t):
     assert len(mine) == 1, [(c.tag, c.status, c.reason[:80]) for c in out]
     c = mine[0]
     assert c.tag_source == "none" and c.crowded and c.reason.startswith("no tag read: ")
-    assert abs(c.samples_kg.mean() / u.weight_kg - 1) < 0.01
+    # her weight as published, not the plain mean of her 0.8 s: a slow cow's stride is longer,
+    # and its phase moves a plain mean of less than a stride by about 1 % (24022: +1.03 %)
+    kg = weigh(np.asarray(c.samples_kg), c.rate_hz, c.status, DEFAULT_METHOD, c.crowded).weight_kg
+    assert kg is not None and abs(kg / u.weight_kg - 1) < 0.01
     return c
 
 
