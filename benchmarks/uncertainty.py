@@ -17,33 +17,26 @@ import argparse
 import numpy as np
 from evaluate_seeds import seed_range  # the sibling script, run from benchmarks/
 
-from services.acquire.simulator import SimParams, make_herd, simulate_session
+from services.acquire.simulator import SimParams
 from services.estimate.core import DEFAULT_METHOD
 from services.estimate.weigh import weigh
-from services.evaluation import PHYSICS, _segment, protocol_references
+from services.evaluation import PHYSICS, protocol_crossings
 from shared.config import Settings
 
 
 def _weights(seed: int, physics: str, method: str) -> list[tuple[float, float, float, bool, str]]:
     """(error kg, uncertainty kg, true kg, crowded, status) of every tagged weight of a seed."""
-    params = SimParams(**PHYSICS[physics])
-    settings = Settings()
-    herd = make_herd(seed, 54)
-    refs = protocol_references(seed, herd)
     out = []
-    for g in range(9):
-        for rep in range(3):
-            sess = simulate_session(seed * 1000 + g * 10 + rep, n_cows=6, params=params,
-                                    herd=herd[g * 6 : (g + 1) * 6])
-            cows = {c.tag: c for c in sess.cows}
-            for c in _segment(sess, refs, settings):
-                if c.tag not in cows:
-                    continue
-                e = weigh(np.asarray(c.samples_kg), c.rate_hz, c.status, method, c.crowded)
-                if e.weight_kg is None or e.uncertainty_kg is None:
-                    continue
-                kg = cows[c.tag].weight_kg
-                out.append((e.weight_kg - kg, e.uncertainty_kg, kg, bool(c.crowded), e.status))
+    for _, sess, crossings in protocol_crossings(seed, Settings(), SimParams(**PHYSICS[physics])):
+        cows = {c.tag: c for c in sess.cows}
+        for c in crossings:
+            if c.tag not in cows:
+                continue
+            e = weigh(np.asarray(c.samples_kg), c.rate_hz, c.status, method, c.crowded)
+            if e.weight_kg is None or e.uncertainty_kg is None:
+                continue
+            kg = cows[c.tag].weight_kg
+            out.append((e.weight_kg - kg, e.uncertainty_kg, kg, bool(c.crowded), e.status))
     return out
 
 

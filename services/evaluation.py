@@ -23,13 +23,13 @@ import argparse
 import dataclasses
 import json
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from services.acquire.simulator import CowTruth, SimParams, make_herd, simulate_session
+from services.acquire.simulator import CowTruth, SimParams, SimSession, make_herd, simulate_session
 from services.acquire.sources import Samples, TagEvent, session_events
 from services.estimate.core import DEFAULT_METHOD, ESTIMATORS
 from services.estimate.weigh import weigh
@@ -106,6 +106,25 @@ def protocol_references(seed: int, herd: Sequence[tuple[str, float]]) -> dict[st
     return {tag: kg * (1 + REFERENCE_SPREAD * rng.standard_normal()) for tag, kg in herd}
 
 
+def protocol_crossings(seed: int, settings: Settings, params: SimParams, groups: int = 9,
+                       cows_per_group: int = 6, repeats: int = 3, warm: bool = False,
+                       ) -> Iterator[tuple[int, SimSession, list[Crossing]]]:
+    """The §7.5 protocol's sessions in order, each with its crossings: ``(group, session, crossings)``.
+
+    ``group`` counts from 0. The herd and its references come from ``seed``; each session is
+    segmented as by a new scale, unless ``warm`` (see :func:`run_protocol`).
+    """
+    herd = make_herd(seed, groups * cows_per_group)
+    refs = protocol_references(seed, herd)
+    learned: dict[str, object] | None = {} if warm else None
+    for g in range(groups):
+        group = herd[g * cows_per_group:(g + 1) * cows_per_group]
+        for rep in range(repeats):
+            sess = simulate_session(seed * 1000 + g * 10 + rep, n_cows=cows_per_group,
+                                    params=params, herd=group)
+            yield g, sess, _segment(sess, refs, settings, learned)
+
+
 def run_protocol(seed: int, methods: Sequence[str], settings: Settings, params: SimParams,
                  groups: int = 9, cows_per_group: int = 6, repeats: int = 3,
                  warm: bool = False) -> dict[str, object]:
@@ -120,41 +139,35 @@ def run_protocol(seed: int, methods: Sequence[str], settings: Settings, params: 
         ``rows`` (one per cow and pass); per method ``untagged`` (weights with no tag) and
         ``wrong_cow`` (weights with a tag, taken from another cow's pass).
     """
-    herd = make_herd(seed, groups * cows_per_group)
-    refs = protocol_references(seed, herd)
     rows: list[_Row] = []
     untagged = dict.fromkeys(methods, 0)
     wrong_cow = dict.fromkeys(methods, 0)
-    learned: dict[str, object] | None = {} if warm else None
-    for g in range(groups):
-        group = herd[g * cows_per_group:(g + 1) * cows_per_group]
-        for rep in range(repeats):
-            sess = simulate_session(seed * 1000 + g * 10 + rep, n_cows=cows_per_group,
-                                    params=params, herd=group)
-            by_tag = {}
-            first = len(rows)
-            for cow in sess.cows:
-                row = _Row(g + 1, cow.tag, cow.weight_kg, cow.sequence is not None or cow.kind == "crowded",
-                           cow.speed_m_s >= FAST_M_S, _weighable(cow, settings.segment.min_alone_s),
-                           not cow.alone_full_s, bool(cow.tag_read_times_s))
-                rows.append(row)
-                by_tag.setdefault(cow.tag, row)
-            for c in _segment(sess, refs, settings, learned):
-                row = by_tag.get(c.tag) if c.tag else None
-                k = _owner(sess.cows, (c.t_start_ns - sess.t0_ns) / 1e9, (c.t_end_ns - sess.t0_ns) / 1e9)
-                owner = rows[first + k] if k is not None else None
-                for method in methods:
-                    est = weigh(np.asarray(c.samples_kg), c.rate_hz, c.status, method, c.crowded)
-                    if est.weight_kg is None:
-                        continue
-                    if c.tag is not None and owner is not None and owner.tag != c.tag:
-                        wrong_cow[method] += 1
-                    if row is None:
-                        untagged[method] += 1
-                        if owner is not None and c.tag is None:
-                            owner.untagged.setdefault(method, est.weight_kg)
-                    elif method not in row.estimates or row.estimates[method] is None:
-                        row.estimates[method] = est.weight_kg
+    for g, sess, crossings in protocol_crossings(seed, settings, params, groups, cows_per_group,
+                                                 repeats, warm):
+        by_tag = {}
+        first = len(rows)
+        for cow in sess.cows:
+            row = _Row(g + 1, cow.tag, cow.weight_kg, cow.sequence is not None or cow.kind == "crowded",
+                       cow.speed_m_s >= FAST_M_S, _weighable(cow, settings.segment.min_alone_s),
+                       not cow.alone_full_s, bool(cow.tag_read_times_s))
+            rows.append(row)
+            by_tag.setdefault(cow.tag, row)
+        for c in crossings:
+            row = by_tag.get(c.tag) if c.tag else None
+            k = _owner(sess.cows, (c.t_start_ns - sess.t0_ns) / 1e9, (c.t_end_ns - sess.t0_ns) / 1e9)
+            owner = rows[first + k] if k is not None else None
+            for method in methods:
+                est = weigh(np.asarray(c.samples_kg), c.rate_hz, c.status, method, c.crowded)
+                if est.weight_kg is None:
+                    continue
+                if c.tag is not None and owner is not None and owner.tag != c.tag:
+                    wrong_cow[method] += 1
+                if row is None:
+                    untagged[method] += 1
+                    if owner is not None and c.tag is None:
+                        owner.untagged.setdefault(method, est.weight_kg)
+                elif method not in row.estimates or row.estimates[method] is None:
+                    row.estimates[method] = est.weight_kg
     return {"rows": rows, "untagged": untagged, "wrong_cow": wrong_cow}
 
 
