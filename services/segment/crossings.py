@@ -45,7 +45,10 @@ like the cow:
   like her is a cow that followed her unread;
 - crowded sections keep only the rightmost ``min_alone_s - 2 * edge_guard_s`` of the core,
   and not when that core stops more than ``min_alone_s`` before the transient bounding it
-  (what lies between is a stage no transient marked, not a leg-by-leg transition);
+  (what lies between is a stage no transient marked, not a leg-by-leg transition); up to
+  ``crowd_keep_max_rel`` times that while the longer stretch stays one stage (a slow cow's
+  gait swings slower than the crowd's stretch is long, and it always ends at the same phase
+  of her stride: the shorter mean is biased);
 - when no subsection matches the reference, the pieces between transients are judged
   unmerged (§5.2's merge of neighbours that weigh alike can join her "2" with a "1+1" into a
   stretch that weighs like neither); such a piece is kept only if its load stays within
@@ -336,6 +339,11 @@ class SegmenterParams:
         change no transient marked, as when a cow that followed or led her unread swapped a
         pair of legs for hers. Her own "2" stays within about 1.3 times that (the 99th
         percentile of lone passes, development seeds 1-40, both physics), > 1, or 0 = off.
+    crowd_keep_max_rel : float
+        A crowd's stretch bounded on the right by a transient (her front pair leaving) is
+        kept longer than ``min_alone_s - 2 * edge_guard_s``, up to this many times that,
+        as long as it stays one stage (within the flatness tolerance of its median, halves
+        alike; see :meth:`Segmenter._crowd_right`), >= 1 (1 = never longer).
     mid_read_phase_tol : float
         A crowded cow's plateau that runs past the next cow's read with no transient between
         (neither end of her "2" seen) is weighed on the crowd's ``min_alone_s`` centred
@@ -421,6 +429,7 @@ class SegmenterParams:
     swing_scale_min: float = 1.2
     swing_scale_max: float = 2.0
     lone_step_ratio: float = 3.0
+    crowd_keep_max_rel: float = 2.0
     mid_read_phase_tol: float = 0.2
     hind_on_phase_tol: float = 0.25
     hind_on_read_ratio: float = 1.5
@@ -449,6 +458,10 @@ class SegmenterParams:
         for name in ("edge_guard_s", "tag_lateness_s", "tag_early_s", "max_bridge_s",
                      "start_zero_s", "read_step_on_margin_s"):
             non_negative(name)
+        if not (isinstance(self.crowd_keep_max_rel, (int, float))
+                and 1 <= self.crowd_keep_max_rel < math.inf):
+            raise ValueError("crowd_keep_max_rel must be a finite number >= 1, got "
+                             f"{self.crowd_keep_max_rel!r}")
         if not (isinstance(self.read_phase_n, int) and self.read_phase_n >= 1):
             raise ValueError(f"read_phase_n must be an integer >= 1, got {self.read_phase_n!r}")
         if not (isinstance(self.swing_learn_n, int) and self.swing_learn_n >= 0):
@@ -1559,6 +1572,7 @@ class Segmenter:
                                                  b, ref, reason)
         # "long" is about how long she stood alone, before a crowd trims what is kept
         plateau_s = (chosen.core_end - chosen.core_start) / self.params.rate_hz if chosen else 0.0
+        plateau = None  # her crowded plateau, when only its right end is kept
         # stood still: long and steady (a walking span that merged her "2" with a neighbour's
         # swings by a pair of legs' gait); her plateau's start is then judged, not the clip's
         stood_from = (chosen.core_start if chosen is not None and plateau_s > self.params.long_crossing_s
@@ -1621,6 +1635,7 @@ class Segmenter:
                 chosen = self._recore(ep, replace(chosen, core_start=s0, core_end=s0 + keep))
                 reason += "; crowded: only the middle min_alone_s-long stretch kept"
             elif first > chosen.core_start:
+                plateau = chosen
                 chosen = self._clip_core(ep, chosen, first)
                 reason += "; crowded: only the rightmost min_alone_s-long stretch kept"
         if chosen is not None:
@@ -1628,6 +1643,14 @@ class Segmenter:
                                           step_on_seen=b_mine != b,
                                           stood_from=stood_from,
                                           shared=crowded or _two_cows(mine, ref))
+        if chosen is not None and plateau is not None:
+            # whether she is weighed was judged on the crowd's stretch; what is weighed can
+            # be longer (see _crowd_right)
+            longer = self._crowd_right(ep, plateau)
+            if longer is not None:
+                chosen = longer
+                kept_s = (chosen.core_end - chosen.core_start) / self.params.rate_hz
+                reason += f", then the rightmost {kept_s:.1f} s weighed (one stage)"
         return chosen, reason, mine, crowded, b_cut, plateau_s, peaks
 
     def _still_stage(self, ep: _Episode, b: int, right_kind: str, ref: float,
@@ -2717,6 +2740,34 @@ class Segmenter:
             return False
         s = ep.sec_cut
         return start - s > (read_at - s) / phase / (1 - self.params.hind_on_phase_tol)
+
+    def _crowd_right(self, ep: _Episode, chosen: Subsection) -> Subsection | None:
+        """More of the right end of a crowded plateau than the crowd keeps; ``None``: no more.
+
+        The right end is sure (a transient: her front pair leaving, §5.2), the left may
+        hold the previous cow's overlap, so the crowd keeps ``min_alone_s - 2 *
+        edge_guard_s`` before it. But a mean over less than one swing of the gait depends
+        on where in the swing it starts, and that stretch always ends at about the same
+        phase of her gait (a front hoof landing beyond the platform): for a slow cow, whose
+        stride lasts several seconds, that is a bias, not noise. On development seeds 1-10
+        (cows alone 2.5 s and more), the last 0.8 s of the true alone stage weigh +0.35 %
+        on average (sd 0.50 %) on our physics and +0.58 % (sd 0.70 %) with 60 % of the
+        weight on the front legs; the last 1.6 s +0.04 % (0.27 %) and +0.06 % (0.38 %).
+        So it is kept longer, up to ``crowd_keep_max_rel`` times that, when the longer
+        stretch is still one stage: it stays within the flatness tolerance of its median
+        (:meth:`_flat`) and its halves weigh alike (:meth:`_halves_agree`), so no overlap
+        stage at another level came in with it. Whether she is weighed at all is judged on
+        the crowd's stretch (:meth:`_verify`), as before; only what is weighed grows. The longer
+        stretch can start in the end of her hind-on, where her last hind hoof is still on the
+        floor at the tail of its stance and carries little (development seeds 1-6: up to
+        0.35 s before her alone stage on the alt physics, none of those weights 0.2 % off).
+        """
+        keep = self._crowd_len()
+        longer = max(chosen.core_start, chosen.core_end - int(self.params.crowd_keep_max_rel * keep))
+        if longer >= chosen.core_end - keep:
+            return None
+        cand = self._clip_core(ep, chosen, longer)
+        return cand if self._flat(ep, cand) and self._halves_agree(ep, cand) else None
 
     def _clip_core(self, ep: _Episode, sub: Subsection, first: int) -> Subsection:
         """``sub`` with its core starting no earlier than ``first`` (mean and std redone)."""
