@@ -1928,11 +1928,20 @@ class Segmenter:
         self._published += 1
         out.append(c)
         if follower is not None:
+            # her stretch, too, ends where her front pair left: weighed up to twice as long,
+            # when a stage between showed the change of cow (else it lies inside her plateau)
+            kept = follower[0]
+            plateau = next((m for m in first_mine if (m.start, m.end) == (kept.start, kept.end)),
+                           None) if follower[3] else None
+            longer = self._crowd_right(ep, plateau) if plateau is not None else None
+            more = "" if longer is None else (
+                f", then the last {(longer.core_end - longer.core_start) / self.params.rate_hz:.1f} s "
+                "weighed (one stage)")
             out.append(self._unread_crossing(
-                ep, follower[0], self._time(follower[1]), t_off,
+                ep, longer or kept, self._time(follower[1]), t_off,
                 f"a cow whose read was missed followed {ep.sec_tag}: {follower[2]}, her \"2\" "
                 "is the last full-weight plateau, followed by her hind pair only; the "
-                "min_alone_s before her front pair left kept"))
+                f"min_alone_s before her front pair left kept{more}"))
         return out, b_cut
 
     def _unread_crossing(self, ep: _Episode, sub: Subsection, t_on: int, t_off: int,

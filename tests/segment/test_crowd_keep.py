@@ -111,3 +111,29 @@ def test_the_longer_stretch_takes_the_gait_bias_out(params, worst, old_mean):
 def test_crowd_keep_max_rel_is_checked(bad):
     with pytest.raises(ValueError, match="crowd_keep_max_rel"):
         SegmenterParams(crowd_keep_max_rel=bad)
+
+
+def _follower_session():
+    # 1062 with 60 % of the weight on the front legs: cow 5 (read missed) followed cow 4 off
+    # the platform; a stage of one pair between them showed the change of cow
+    seed, group, rep = 1, 6, 2
+    herd = make_herd(seed, 54)
+    s = simulate_session(seed * 1000 + group * 10 + rep, n_cows=6,
+                         params=SimParams(front_share=0.6), herd=herd[group * 6:(group + 1) * 6])
+    out = _segment(s, protocol_references(seed, herd), Settings())
+    (c,) = [c for c in out if c.tag is None and "followed" in c.reason]
+    return s, c
+
+
+def test_an_unread_follower_is_weighed_over_more_than_the_crowds_stretch(monkeypatch):
+    s, c = _follower_session()
+    cow = s.cows[5]
+    assert not cow.tag_read_times_s and _in_alone(c, s, cow)  # the premise: hers, unread
+    assert LONGER in c.reason, c.reason
+    x = np.asarray(c.samples_kg)
+    assert x.size >= 1.5 * CROWD_KEEP
+    assert abs(_kg(x, c) / cow.weight_kg - 1) < 0.002
+    assert _kg(x[-CROWD_KEEP:], c) / cow.weight_kg - 1 > 0.004  # before: 0.63 % heavy
+    _old_rule(monkeypatch)
+    _, c = _follower_session()
+    assert LONGER not in c.reason and np.asarray(c.samples_kg).size == CROWD_KEEP
