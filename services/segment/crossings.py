@@ -2766,7 +2766,9 @@ class Segmenter:
         stretch is still one stage: it stays within the flatness tolerance of its median
         (:meth:`_flat`) and its halves weigh alike (:meth:`_halves_agree`), so no overlap
         stage at another level came in with it. Whether she is weighed at all is judged on
-        the crowd's stretch (:meth:`_verify`), as before; only what is weighed grows. The longer
+        the crowd's stretch, as before (:meth:`_verify` for a read cow; for an unread follower,
+        :meth:`_unread_follower`, whose stretch is lengthened only when a stage between the two
+        cows showed the change of cow); only what is weighed grows. The longer
         stretch can start in the end of her hind-on, where her last hind hoof is still on the
         floor at the tail of its stance and carries little (development seeds 1-6: up to
         0.35 s before her alone stage on the alt physics, none of those weights 0.2 % off).
