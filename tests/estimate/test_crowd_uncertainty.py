@@ -17,11 +17,12 @@ from shared.config import Settings
 from tests.segment.test_unread import _in_alone
 
 
-def _session(seed: int, group: int, rep: int):
-    """Session ``(seed, group, rep)`` of the protocol and its crossings, as ``evaluate`` has them."""
+def _session(seed: int, group: int, rep: int, params: SimParams | None = None):
+    """Session ``(seed, group, rep)`` of the protocol and its crossings, as ``evaluate`` has them
+    (on ``params``, default: our physics)."""
     herd = make_herd(seed, 54)
     refs = protocol_references(seed, herd)
-    s = simulate_session(seed * 1000 + group * 10 + rep, n_cows=6, params=SimParams(),
+    s = simulate_session(seed * 1000 + group * 10 + rep, n_cows=6, params=params or SimParams(),
                          herd=herd[group * 6:(group + 1) * 6])
     return s, _segment(s, refs, Settings())
 

@@ -14,12 +14,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.acquire.simulator import SimParams, make_herd, simulate_session
+from services.acquire.simulator import SimParams
 from services.estimate.core import DEFAULT_METHOD
 from services.estimate.weigh import weigh
-from services.evaluation import _segment, protocol_references
 from services.segment.crossings import Segmenter, SegmenterParams
-from shared.config import Settings
 from tests.estimate.test_crowd_uncertainty import _session
 from tests.segment.test_still_stage import _mine
 from tests.segment.test_unread import _in_alone
@@ -83,14 +81,11 @@ def test_the_longer_stretch_takes_the_gait_bias_out(params, worst, old_mean):
     # front legs (18 passes) +0.66 % (0.83 %, the worst 2.3 %) against +0.04 % (0.16 %, 0.89 %)
     new, old = [], []
     for seed in (2, 4):
-        herd = make_herd(seed, 54)
-        refs = protocol_references(seed, herd)
         for group in range(9):
             for rep in range(3):
-                s = simulate_session(seed * 1000 + group * 10 + rep, n_cows=6, params=params,
-                                     herd=herd[group * 6:(group + 1) * 6])
+                s, out = _session(seed, group, rep, params)
                 by_tag = {cow.tag: cow for cow in s.cows}
-                for c in _segment(s, refs, Settings()):
+                for c in out:
                     if c.tag not in by_tag or LONGER not in c.reason or c.status == "unweighable":
                         continue
                     x, kg = np.asarray(c.samples_kg), by_tag[c.tag].weight_kg
@@ -116,11 +111,7 @@ def test_crowd_keep_max_rel_is_checked(bad):
 def _follower_session():
     # 1062 with 60 % of the weight on the front legs: cow 5 (read missed) followed cow 4 off
     # the platform; a stage of one pair between them showed the change of cow
-    seed, group, rep = 1, 6, 2
-    herd = make_herd(seed, 54)
-    s = simulate_session(seed * 1000 + group * 10 + rep, n_cows=6,
-                         params=SimParams(front_share=0.6), herd=herd[group * 6:(group + 1) * 6])
-    out = _segment(s, protocol_references(seed, herd), Settings())
+    s, out = _session(1, 6, 2, SimParams(front_share=0.6))
     (c,) = [c for c in out if c.tag is None and "followed" in c.reason]
     return s, c
 
