@@ -71,11 +71,12 @@ like the cow:
   ends at least ``next_read_margin_rel`` of her own step-on-to-read time before the next
   cow's read (the next cow is on well before her ear reaches the antenna), or, when the next
   cow's step-on was not seen, ``unseen_step_on_margin_rel`` of it (1: in a crowd the next
-  cow walks at her pace, so she was on that long before her read), and, when another cow
-  shared the platform, it weighs within ``crowd_tol_rel`` of her reference (stages of two
-  cows' legs can match within ``weight_tol_rel``; she changes by a few per cent between
-  milkings, and her lone passes carry a real change into her reference); otherwise
-  "unweighable" with the reason;
+  cow walks at her pace, so she was on that long before her read; down to
+  ``unseen_step_on_near_rel`` when the stretch repeats with one gait as one cow alone does),
+  and, when another cow shared the platform, it weighs within ``crowd_tol_rel`` of her
+  reference (stages of two cows' legs can match within ``weight_tol_rel``; she changes by a
+  few per cent between milkings, and her lone passes carry a real change into her
+  reference); otherwise "unweighable" with the reason;
 - a missed read leaves two cows in one section, and the rightmost stretch that weighs like her
   is then the next cow's: in a crowd the next cow's read comes about one read-to-read gap after
   hers (cows follow at about the same spacing and pace), so in a section that follows another
@@ -181,6 +182,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from services.estimate.periodic import estimate_cycles
 from services.segment.detector import (
     MeanShiftDetector,
     SlidingDftMagnitude,
@@ -274,6 +276,16 @@ class SegmenterParams:
         The same margin when the next cow's step-on was not seen (the stretch's right end is
         then not marked by it), in [0, 1]: 1 = in a crowd the next cow walks at this cow's
         pace, so she was on for this cow's whole step-on-to-read time before her read.
+    unseen_step_on_near_rel : float
+        A stretch that ends within ``unseen_step_on_margin_rel`` but not within this fraction
+        of her own step-on-to-read time of the next cow's read is still weighed when it repeats
+        with one gait (``unseen_step_on_max_sigma_rel``), in [0, unseen_step_on_margin_rel]
+        (equal: never). A next cow who walks a little faster than her is on for less.
+    unseen_step_on_max_sigma_rel : float
+        Repeats with one gait: the whole-cycle (``cycles``) estimate over the stretch has a
+        1-sigma uncertainty of at most this share of the weight, in [0, 1). One cow alone on a
+        clean stretch: under 0.3 % (development seeds); a stretch that holds the next cow's
+        front pair: mostly far above.
     expected_read_gap_rel : float
         In a section that follows another cow's (a read before hers in the episode) whose
         section had a plateau weighing like that cow, the chosen interval must start within this
@@ -412,6 +424,8 @@ class SegmenterParams:
     search: str = "dft"
     next_read_margin_rel: float = 0.5
     unseen_step_on_margin_rel: float = 1.0
+    unseen_step_on_near_rel: float = 0.8
+    unseen_step_on_max_sigma_rel: float = 0.003
     plateau_split_rel: float = 0.05
     expected_read_gap_rel: float = 1.0
     expected_read_gap_near_rel: float = 1.3
@@ -510,6 +524,14 @@ class SegmenterParams:
         if not 0 <= self.unseen_step_on_margin_rel <= 1:
             raise ValueError("unseen_step_on_margin_rel must be in [0, 1], got "
                              f"{self.unseen_step_on_margin_rel!r}")
+        if not (isinstance(self.unseen_step_on_near_rel, (int, float))
+                and 0 <= self.unseen_step_on_near_rel <= self.unseen_step_on_margin_rel):
+            raise ValueError("unseen_step_on_near_rel must be in [0, unseen_step_on_margin_rel="
+                             f"{self.unseen_step_on_margin_rel!r}], got {self.unseen_step_on_near_rel!r}")
+        if not (isinstance(self.unseen_step_on_max_sigma_rel, (int, float))
+                and 0 <= self.unseen_step_on_max_sigma_rel < 1):
+            raise ValueError("unseen_step_on_max_sigma_rel must be in [0, 1), got "
+                             f"{self.unseen_step_on_max_sigma_rel!r}")
         if not 0 < self.plateau_split_rel <= 1:
             raise ValueError(
                 f"plateau_split_rel must be in (0, 1], got {self.plateau_split_rel!r}")
@@ -2488,7 +2510,10 @@ class Segmenter:
           step-on was not seen (nothing marks the right end), ``unseen_step_on_margin_rel``
           of it: in a crowd the next cow walks at about this cow's pace, so she was on for
           about as long before her read as this cow was before hers (a fast leader's "2"
-          can last less than ``min_alone_s`` and be followed by an unseen "2+1").
+          can last less than ``min_alone_s`` and be followed by an unseen "2+1"). A next
+          cow a little faster than this one is on for less: a stretch that ends between
+          ``unseen_step_on_near_rel`` and that margin before the read is kept when it repeats
+          with one gait as one cow alone does (see ``_repeats``).
         - *One plateau.*  The two halves of the interval must weigh alike: a level change
           inside it (a stage boundary the detector merged) moves one half by a pair of
           legs, more than ``plateau_split_rel`` of the level.
@@ -2521,6 +2546,12 @@ class Segmenter:
         if right_kind == "tag" and own is not None and own > ep.sec_cut:
             rel = p.next_read_margin_rel if step_on_seen else p.unseen_step_on_margin_rel
             margin = int(rel * (own - ep.sec_cut))
+            near = int(p.unseen_step_on_near_rel * (own - ep.sec_cut))
+            if not step_on_seen and b - margin < e <= b - near:
+                alone, text = self._repeats(ep, s, e)
+                reason += text
+                if alone:
+                    margin = near
             if e > b - margin:
                 return None, (reason + f"; but it ends {(b - e) / p.rate_hz:.2f} s before the "
                               f"next cow's read, less than {rel:g} x her own "
@@ -2540,6 +2571,27 @@ class Segmenter:
                           f"{p.crowd_tol_rel:.0%} from her reference {ref:.0f} kg, with another "
                           "cow on the platform: not weighed")
         return chosen, reason
+
+    def _repeats(self, ep: _Episode, s: int, e: int) -> tuple[bool, str]:
+        """Whether ``[s, e)`` repeats with one gait as closely as one cow alone does, and why.
+
+        The whole-cycle estimate of the weight (``cycles``, the default estimator) over the raw
+        samples: one cow alone on four legs loads the platform with a force that repeats with
+        her gait, so its sliding whole-cycle means agree closely; a stretch into which the next
+        cow's front pair came unseen sums two gaits and does not. Close: the estimate's 1-sigma
+        uncertainty is at most ``unseen_step_on_max_sigma_rel`` of the weight.
+        """
+        x = np.array(self._raw[s - self._base : e - self._base], dtype=np.float64) - ep.zero_kg
+        est = estimate_cycles(x, self.params.rate_hz)
+        limit = self.params.unseen_step_on_max_sigma_rel
+        text = "; it ends within her own step-on-to-read time of the next cow's read"
+        if est.weight_kg is None or est.uncertainty_kg is None:
+            return False, text + ", and no whole gait cycle shows her alone in it"
+        rel = est.uncertainty_kg / abs(est.weight_kg)
+        cycles = f"whole cycles {est.weight_kg:.0f} +- {est.uncertainty_kg:.1f} kg, {rel:.2%}"
+        if rel > limit:
+            return False, f"{text}, and does not repeat with one gait ({cycles} > {limit:.1%})"
+        return True, f"{text}, but repeats with one gait ({cycles}): she is alone in it"
 
     def _read_gap_rel(self) -> float:
         """How many read-to-read gaps after her read the next cow's read is due (see
