@@ -284,8 +284,8 @@ class SegmenterParams:
     unseen_step_on_max_sigma_rel : float
         Repeats with one gait: the whole-cycle (``cycles``) estimate over the stretch has a
         1-sigma uncertainty of at most this share of the weight, in [0, 1). One cow alone on a
-        clean stretch: under 0.3 % (development seeds); a stretch that holds the next cow's
-        front pair: mostly far above.
+        clean stretch: mostly under 0.2 % (development seeds); a stretch that holds the next
+        cow's front pair: 0.2-1.9 %.
     expected_read_gap_rel : float
         In a section that follows another cow's (a read before hers in the episode) whose
         section had a plateau weighing like that cow, the chosen interval must start within this
@@ -424,8 +424,8 @@ class SegmenterParams:
     search: str = "dft"
     next_read_margin_rel: float = 0.5
     unseen_step_on_margin_rel: float = 1.0
-    unseen_step_on_near_rel: float = 0.8
-    unseen_step_on_max_sigma_rel: float = 0.003
+    unseen_step_on_near_rel: float = 0.6
+    unseen_step_on_max_sigma_rel: float = 0.002
     plateau_split_rel: float = 0.05
     expected_read_gap_rel: float = 1.0
     expected_read_gap_near_rel: float = 1.3

@@ -4,9 +4,9 @@ When the next cow's step-on is not seen (it hides behind this cow's front pair l
 stretch kept after her own hind-on must end one of her own step-on-to-read times before the
 next cow's read: in a crowd the next cow walks at about her pace, so she was on that long
 before her read. A next cow a little faster is on for less, and a fast cow alone for about a
-second was refused for a few hundredths of a second. Down to ``unseen_step_on_near_rel`` (0.8)
+second was refused for a few hundredths of a second. Down to ``unseen_step_on_near_rel`` (0.6)
 of that time the stretch is now weighed when its whole-cycle estimate is as tight as one cow
-alone gives (``unseen_step_on_max_sigma_rel``, 0.3 %); a stretch into which the next cow's
+alone gives (``unseen_step_on_max_sigma_rel``, 0.2 %); a stretch into which the next cow's
 front pair came sums two gaits and is still refused. The sessions are development sessions
 of the ``walkweigh evaluate`` layout (seeds < 1000), segmented as ``evaluate`` does.
 """
@@ -37,11 +37,11 @@ def _judged(monkeypatch, alone: bool) -> None:
     monkeypatch.setattr(Segmenter, "_repeats", lambda self, ep, s, e: (alone, ""))
 
 
-@pytest.mark.parametrize(("seed", "group", "rep", "k"), [(42, 1, 0, 0), (45, 8, 0, 0), (45, 8, 0, 2)])
+@pytest.mark.parametrize(("seed", "group", "rep", "k"), [(15, 4, 2, 3), (45, 8, 0, 0), (45, 8, 0, 2)])
 def test_a_fast_cow_alone_for_a_second_is_weighed_when_her_stretch_repeats(monkeypatch, seed, group, rep, k):
-    # 42010 cow 0 (1.00 m/s), 45080 cows 0 and 2 (0.63, 0.69 m/s): alone 1.01-1.06 s, a next
-    # cow stepping on unseen; the stretch after her hind-on ends 0.8-1 x her own
-    # step-on-to-read time before the next read
+    # 15042 cow 3 (0.87 m/s), 45080 cows 0 and 2 (0.63, 0.69 m/s): alone 1.01-1.02 s, a next
+    # cow stepping on unseen; the stretch after her hind-on ends 0.6-1 x her own
+    # step-on-to-read time before the next read (0.72 x for 15042 cow 3)
     s, out = _session(seed, group, rep)
     cow = s.cows[k]
     (a, b), = cow.alone_full_s
@@ -62,7 +62,7 @@ def test_a_fast_cow_alone_for_a_second_is_weighed_when_her_stretch_repeats(monke
 def test_a_stretch_holding_the_next_cows_front_pair_is_still_refused(monkeypatch, seed, group, rep, k):
     # alt physics, 29022 cow 3, 9071 cow 2, 2042 cow 3: fast cows alone 0.44-0.49 s only; the
     # 0.8 s after her hind-on runs into the "1+1" of her hind pair and the next cow's front
-    # pair, and ends 0.8-1 x her step-on-to-read time before the next read
+    # pair, and ends 0.79-0.95 x her step-on-to-read time before the next read
     params = SimParams(**ALT_PHYSICS)
     s, out = _session(seed, group, rep, params)
     cow = s.cows[k]
@@ -79,7 +79,7 @@ def test_a_stretch_holding_the_next_cows_front_pair_is_still_refused(monkeypatch
 
 
 def test_the_band_ends_at_unseen_step_on_near_rel(monkeypatch):
-    # with the band closed, 42010 cow 0 is refused as before, the repeat test is not asked
+    # with the band closed, 15042 cow 3 is refused as before, the repeat test is not asked
     calls = []
     real = Segmenter._repeats
     monkeypatch.setattr(Segmenter, "_repeats", lambda self, *a: calls.append(a) or real(self, *a))
@@ -89,8 +89,8 @@ def test_the_band_ends_at_unseen_step_on_near_rel(monkeypatch):
         base(self, *a, **{**kw, "unseen_step_on_near_rel": 1.0})
 
     monkeypatch.setattr(SegmenterParams, "__init__", closed)
-    s, out = _session(42, 1, 0)
-    c = _mine(out, s.cows[0])
+    s, out = _session(15, 4, 2)
+    c = _mine(out, s.cows[3])
     assert c.status == "unweighable" and TOO_NEAR in c.reason, c.reason
     assert calls == []
 
