@@ -212,6 +212,10 @@ def fit_cycles(
 #: With a single whole period in the interval, its mean and the harmonic fit must agree this
 #: closely (relative) for the whole-cycle mean to stand.
 SINGLE_PERIOD_AGREE = 0.015
+#: How :func:`estimate_cycles`'s reason begins when its weight is not a mean over two or more
+#: whole gait cycles (no period found, or one period that disagrees with the harmonic fit).
+NO_PERIOD = "no clear gait period"
+ONE_PERIOD = "single gait period"
 
 
 def estimate_cycles(
@@ -254,7 +258,7 @@ def estimate_cycles(
         gap = abs(fit.weight_kg - h.weight_kg) if h.weight_kg is not None else 0.0
         if h.weight_kg is not None and gap > SINGLE_PERIOD_AGREE * abs(h.weight_kg):
             return WeightEstimate(h.weight_kg, max(h.uncertainty_kg or 0.0, gap), STATUS_LOW_CONFIDENCE,
-                                  "cycles", f"single gait period {fit.weight_kg:.1f} kg disagrees with "
+                                  "cycles", f"{ONE_PERIOD} {fit.weight_kg:.1f} kg disagrees with "
                                   "the harmonic fit")
     if fit is None:
         # No whole period to average over: the harmonic fit if it is confident, else the plain
@@ -266,10 +270,10 @@ def estimate_cycles(
         sigma = max(h.uncertainty_kg or 0.0, abs(mean_kg - h.weight_kg))
         status = h.status
         if status == STATUS_OK:
-            weight_kg, reason = h.weight_kg, "no clear gait period; harmonic fit"
+            weight_kg, reason = h.weight_kg, f"{NO_PERIOD}; harmonic fit"
         else:
             weight_kg = mean_kg
-            reason = (f"no clear gait period; plain mean (harmonic fit {h.weight_kg:.1f} kg"
+            reason = (f"{NO_PERIOD}; plain mean (harmonic fit {h.weight_kg:.1f} kg"
                       + (f", {h.reason}" if h.reason else "") + ")")
         # A force that swings by more than 1 % of the weight (gait oscillations are 2-10 %, a
         # standing cow's sway well under 1 %) without a whole period in the interval: the

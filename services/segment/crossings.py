@@ -182,7 +182,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from services.estimate.periodic import estimate_cycles
+from services.estimate.periodic import NO_PERIOD, ONE_PERIOD, estimate_cycles
 from services.segment.detector import (
     MeanShiftDetector,
     SlidingDftMagnitude,
@@ -2579,7 +2579,10 @@ class Segmenter:
         samples: one cow alone on four legs loads the platform with a force that repeats with
         her gait, so its sliding whole-cycle means agree closely; a stretch into which the next
         cow's front pair came unseen sums two gaits and does not. Close: the estimate's 1-sigma
-        uncertainty is at most ``unseen_step_on_max_sigma_rel`` of the weight.
+        uncertainty is at most ``unseen_step_on_max_sigma_rel`` of the weight. Without two
+        whole gait cycles in the stretch ``cycles`` falls back to the gait-harmonic fit or the
+        plain mean, and the reason names that instead of whole cycles (on the development
+        seeds no such stretch was close enough to pass).
         """
         x = np.array(self._raw[s - self._base : e - self._base], dtype=np.float64) - ep.zero_kg
         est = estimate_cycles(x, self.params.rate_hz)
@@ -2588,7 +2591,10 @@ class Segmenter:
         if est.weight_kg is None or est.uncertainty_kg is None:
             return False, text + ", and no whole gait cycle shows her alone in it"
         rel = est.uncertainty_kg / abs(est.weight_kg)
-        cycles = f"whole cycles {est.weight_kg:.0f} +- {est.uncertainty_kg:.1f} kg, {rel:.2%}"
+        what = "whole cycles"
+        if (est.reason or "").startswith((NO_PERIOD, ONE_PERIOD)):
+            what = est.reason.split(" (")[0].replace(";", ",")  # the harmonic fit or the mean
+        cycles = f"{what}: {est.weight_kg:.0f} +- {est.uncertainty_kg:.1f} kg, {rel:.2%}"
         if rel > limit:
             return False, f"{text}, and does not repeat with one gait ({cycles} > {limit:.1%})"
         return True, f"{text}, but repeats with one gait ({cycles}): she is alone in it"

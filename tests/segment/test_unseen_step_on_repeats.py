@@ -47,7 +47,7 @@ def test_a_fast_cow_alone_for_a_second_is_weighed_when_her_stretch_repeats(monke
     (a, b), = cow.alone_full_s
     assert b - a >= 1.0 and cow.kind == "crowded"  # the premise
     c = _mine(out, cow)
-    assert c.status == "ok" and "repeats with one gait" in c.reason, c.reason
+    assert c.status == "ok" and "repeats with one gait (whole cycles: " in c.reason, c.reason
     assert "next cow's step-on not seen" in c.reason
     assert _in_alone(c, s, cow)
     assert abs(_kg(c) / cow.weight_kg - 1) < 0.003
@@ -76,6 +76,17 @@ def test_a_stretch_holding_the_next_cows_front_pair_is_still_refused(monkeypatch
     c = _mine(out, s.cows[k])
     assert c.status == "ok" and not _in_alone(c, s, s.cows[k])
     assert abs(_kg(c) / cow.weight_kg - 1) > 0.02
+
+
+def test_the_reason_names_what_was_measured_when_no_whole_gait_cycle_was_found():
+    # 1020 cow 1: a stretch in the band too short for a gait period; the cycles estimate fell
+    # back to the plain mean, and the reason says so instead of naming whole cycles
+    s, out = _session(1, 2, 0)
+    cow = next(cow for cow in s.cows if cow.tag == "982000473188672")
+    c = _mine(out, cow)
+    assert c.status == "unweighable", c.reason
+    assert "does not repeat with one gait (no clear gait period, plain mean: " in c.reason, c.reason
+    assert "whole cycles" not in c.reason and TOO_NEAR in c.reason
 
 
 def test_the_band_ends_at_unseen_step_on_near_rel(monkeypatch):
