@@ -79,11 +79,10 @@ def test_a_stretch_holding_the_next_cows_front_pair_is_still_refused(monkeypatch
 
 
 def test_the_reason_names_what_was_measured_when_no_whole_gait_cycle_was_found():
-    # 1020 cow 1: a stretch in the band too short for a gait period; the cycles estimate fell
-    # back to the plain mean, and the reason says so instead of naming whole cycles
+    # 1020 cow 4 (alone 0.48 s): a stretch in the band too short for a gait period; the cycles
+    # estimate fell back to the plain mean, and the reason says so instead of naming whole cycles
     s, out = _session(1, 2, 0)
-    cow = next(cow for cow in s.cows if cow.tag == "982000473188672")
-    c = _mine(out, cow)
+    c = _mine(out, s.cows[4])
     assert c.status == "unweighable", c.reason
     assert "does not repeat with one gait (no clear gait period, plain mean: " in c.reason, c.reason
     assert "whole cycles" not in c.reason and TOO_NEAR in c.reason
