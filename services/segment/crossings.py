@@ -82,7 +82,9 @@ like the cow:
   hers (cows follow at about the same spacing and pace), so in a section that follows another
   cow's, whose section had a plateau weighing like that cow (she stood alone, so she was not
   followed too tightly), the interval must start within ``expected_read_gap_rel`` of the
-  previous read-to-read gap after her read; otherwise "unweighable" (a weight on the wrong cow
+  previous read-to-read gap after her read; behind a cow that never stood alone (followed
+  too tightly: that gap is shorter than the crowd's spacing) within
+  ``expected_read_gap_tight_rel`` of it; otherwise "unweighable" (a weight on the wrong cow
   costs more than none);
 - a pass refused so, whose cow has a reference weight, gets a second look: at a slow walk in a
   crowd the legs step on and off one by one, the overlap stages around her "2" weigh like it
@@ -296,6 +298,13 @@ class SegmenterParams:
         stretch then starts up to her step-on-to-hind-on time later after her read than with
         an antenna at mid-platform, and a missed next cow's a gap plus that time after it,
         >= ``expected_read_gap_rel``.
+    expected_read_gap_tight_rel : float
+        The same behind a cow whose section had no plateau weighing like her: the cow behind
+        followed her too tightly for their read-to-read gap to show the crowd's spacing, and
+        the next cow's read comes later than one such gap after hers. >=
+        ``expected_read_gap_near_rel``, or 0: no such check behind her. On development seeds
+        1-40 a stretch the tagged cow was rightly weighed on started up to 1.21 such gaps
+        after her read, the unread next cow's at 1.77.
     plateau_split_rel : float
         The two halves of a chosen interval must have means within this fraction of the
         level (reference weight, else the interval mean), in (0, 1].
@@ -429,6 +438,7 @@ class SegmenterParams:
     plateau_split_rel: float = 0.05
     expected_read_gap_rel: float = 1.0
     expected_read_gap_near_rel: float = 1.3
+    expected_read_gap_tight_rel: float = 1.5
     slow_detector_s: float | None = None
     swing_ratio: float = 2.5
     swing_floor_rel: float = 0.01
@@ -496,6 +506,13 @@ class SegmenterParams:
             raise ValueError("expected_read_gap_near_rel must be >= expected_read_gap_rel "
                              f"({self.expected_read_gap_rel}), got "
                              f"{self.expected_read_gap_near_rel!r}")
+        if not (isinstance(self.expected_read_gap_tight_rel, (int, float))
+                and (self.expected_read_gap_tight_rel == 0
+                     or self.expected_read_gap_near_rel <= self.expected_read_gap_tight_rel
+                     < math.inf)):
+            raise ValueError("expected_read_gap_tight_rel must be 0 (off) or finite and >= "
+                             f"expected_read_gap_near_rel ({self.expected_read_gap_near_rel}), "
+                             f"got {self.expected_read_gap_tight_rel!r}")
         if self.search not in ("dft", "meanshift"):
             raise ValueError(f"search must be 'dft' or 'meanshift', got {self.search!r}")
         if self.detector_window_s is not None:
@@ -738,6 +755,7 @@ class _Episode:
     n_reads: int = 0
     sec_read: int | None = None  # index of the section cow's own (first) tag read
     prev_read: int | None = None  # the previous section's cow's read in this episode, if any
+    prev_alone: bool = False  # ... and her section had a plateau that weighs like her
     sec_alone_seen: bool = False  # the closed section had a plateau that weighs like its cow
     unread_leader: bool = False  # a cow whose read was missed led the episode (found in its first section)
 
@@ -1422,9 +1440,9 @@ class Segmenter:
                     out += cs
                     ep.boundaries.pop(0)
                     ep.sec_start, ep.sec_t_ns, ep.sec_left = b, t_b, "tag"
-                    # the read-to-read gap shows the crowd's spacing only behind a cow that
-                    # stood alone: one that never did was followed too tightly for that
-                    ep.prev_read = ep.sec_read if ep.sec_alone_seen else None
+                    # the read-to-read gap shows the crowd's spacing behind a cow that stood
+                    # alone: one that never did was followed more tightly (_read_gap_rel)
+                    ep.prev_read, ep.prev_alone = ep.sec_read, ep.sec_alone_seen
                     ep.sec_read = b
                     ep.sec_tag, ep.sec_source = tag, "read"
                     progressed = True
@@ -2085,7 +2103,8 @@ class Segmenter:
 
         - *her place in the queue* (as :meth:`_verify` judges the read cow's stretch):
           behind another cow, the kept stretch starts later than ``expected_read_gap_rel``
-          of the read-to-read gap after her read, where the next cow's read was due;
+          (``expected_read_gap_tight_rel`` behind a cow that never stood alone) of the
+          read-to-read gap after her read, where the next cow's read was due;
         - *a stage no transient marked*: she came onto the empty platform first
           (:meth:`_first_on`), a stage weighs like her, and a stretch inside the last
           plateau steps by more than ``lone_step_ratio`` x the halves tolerance
@@ -2520,10 +2539,11 @@ class Segmenter:
         - *Her place in the queue.*  Behind another cow, the next cow's read is expected about
           one read-to-read gap (the previous cow's read to hers) after her read; an interval
           starting later than ``expected_read_gap_rel`` of that gap after her read is where a
-          next cow whose read was missed stands, not her.  A cow that stood still (alone longer
-          than ``long_crossing_s`` on a steady load: core std within ``plateau_tol_rel`` of its
-          mean) did not keep the pace: for her the start of her plateau (``stood_from``, before
-          a crowd's clip kept only its right end) is judged.
+          next cow whose read was missed stands, not her; behind a cow that never stood alone
+          (followed tightly: a short gap) ``expected_read_gap_tight_rel`` of it.  A cow that
+          stood still (alone longer than ``long_crossing_s`` on a steady load: core std within
+          ``plateau_tol_rel`` of its mean) did not keep the pace: for her the start of her
+          plateau (``stood_from``, before a crowd's clip kept only its right end) is judged.
         - *Her weight, in a crowd.*  When another cow shared the platform (``shared``), the
           interval must weigh within ``crowd_tol_rel`` of her reference. ``weight_tol_rel``
           picks the stage that weighs like her, but stages of two cows' legs ("1+1", "1+2")
@@ -2537,10 +2557,11 @@ class Segmenter:
         first = s if stood_from is None else stood_from
         if self._past_due_read(ep, first):
             gap = own - ep.prev_read
-            rel = self._read_gap_rel()
+            rel = self._read_gap_rel(ep)
             return None, (reason + f"; but it starts {(first - own) / p.rate_hz:.2f} s after her read, "
                           f"later than {rel:g} x the "
-                          f"{gap / p.rate_hz:.2f} s from the previous cow's read to hers, where "
+                          f"{gap / p.rate_hz:.2f} s from the previous cow's read to hers"
+                          + ("" if ep.prev_alone else " (she never stood alone)") + ", where "
                           "the next cow's read was due: that cow's read was missed and this "
                           "stretch is hers, not weighed")
         if right_kind == "tag" and own is not None and own > ep.sec_cut:
@@ -2599,11 +2620,13 @@ class Segmenter:
             return False, f"{text}, and does not repeat with one gait ({cycles} > {limit:.1%})"
         return True, f"{text}, but repeats with one gait ({cycles}): she is alone in it"
 
-    def _read_gap_rel(self) -> float:
+    def _read_gap_rel(self, ep: _Episode) -> float:
         """How many read-to-read gaps after her read the next cow's read is due (see
-        :meth:`_verify`).
+        :meth:`_verify`); 0: not judged.
         """
         p = self.params
+        if not ep.prev_alone:
+            return p.expected_read_gap_tight_rel
         return p.expected_read_gap_near_rel if self._read_near_step_on() else p.expected_read_gap_rel
 
     def _past_due_read(self, ep: _Episode, first: int) -> bool:
@@ -2614,10 +2637,11 @@ class Segmenter:
         a next cow whose read was missed stands there, not her (:meth:`_verify`).
         """
         own = ep.sec_read
-        if own is None or ep.prev_read is None or ep.sec_tag is None:
+        rel = self._read_gap_rel(ep)
+        if own is None or ep.prev_read is None or ep.sec_tag is None or rel <= 0:
             return False
         gap = own - ep.prev_read
-        return gap > 0 and first > own + self._read_gap_rel() * gap
+        return gap > 0 and first > own + rel * gap
 
     def _own_hind_on(self, ep: _Episode, k: int, peaks: list[int], b: int, ref: float,
                      good: list[Subsection]) -> bool:

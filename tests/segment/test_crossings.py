@@ -933,7 +933,11 @@ def test_with_the_antenna_at_her_step_on_her_stretch_starts_later_after_her_read
 @pytest.mark.parametrize("field, value", [("read_phase_n", 0), ("read_phase_n", 2.5),
                                           ("read_near_step_on", float("nan")),
                                           ("read_step_on_margin_s", -0.1),
-                                          ("expected_read_gap_near_rel", 0.5)])
+                                          ("expected_read_gap_near_rel", 0.5),
+                                          ("expected_read_gap_tight_rel", 1.2),
+                                          ("expected_read_gap_tight_rel", -1.0),
+                                          ("expected_read_gap_tight_rel", float("inf")),
+                                          ("expected_read_gap_tight_rel", float("nan"))])
 def test_antenna_learning_settings_are_checked(field, value):
     with pytest.raises(ValueError, match=field):
         SegmenterParams(**{field: value})

@@ -200,6 +200,29 @@ def test_a_read_cow_behind_another_is_not_judged_again_before_a_follower():
     assert host.status == "unweighable" and "judged again" not in host.reason
 
 
+def test_behind_a_cow_that_never_stood_alone_her_stretch_is_still_judged_by_the_read_gap():
+    # Development session 31000: cow 3 (598 kg) never stood alone for a whole second; cow 4
+    # (647 kg, read 2.95 s after cow 3) never did either, and cow 5 (604 kg) follows her
+    # unread and stands alone 44.58-45.70 s. The rightmost plateau like cow 4 of her section
+    # is cow 5's "2": it was published on cow 4's tag, 6.6 % light. Behind a cow that never
+    # stood alone the read-to-read gap is short (she was followed tightly), and was not
+    # judged at all; it is now, at 1.5 gaps: cow 5's stretch starts 1.77 gaps after cow 4's
+    # read, the cows rightly weighed on development seeds 1-40 at most 1.21 after theirs.
+    s, out = _sim_crossings(31000, 31, 0)
+    prev, t, u = s.cows[3:6]
+    assert max(b - a for a, b in prev.alone_full_s) < 1.0  # the situation
+    gap = t.tag_read_times_s[0] - prev.tag_read_times_s[0]
+    assert 1.5 * gap < u.alone_full_s[0][0] - t.tag_read_times_s[0] < 2 * gap
+    host = next(x for x in out if x.tag == t.tag)
+    assert host.status == "unweighable" and "(she never stood alone)" in host.reason
+    _her_untagged_crossing(s, out, u, t)
+    # the check off: cow 5's plateau on cow 4's tag, as before
+    _, off = _sim_crossings(31000, 31, 0, expected_read_gap_tight_rel=0)
+    wrong = next(x for x in off if x.tag == t.tag)
+    assert wrong.status == "ok" and _in_alone(wrong, s, u)
+    assert not [c for c in _untagged(off) if _in_alone(c, s, u)]
+
+
 def test_sessions_where_every_cow_was_read_give_no_untagged_crossing():
     # Development seed 5, every session of its nine groups in which all cows were read: a
     # cow that crossed alone, or in a crowd of read cows, is never also published untagged.
