@@ -930,6 +930,22 @@ def test_with_the_antenna_at_her_step_on_her_stretch_starts_later_after_her_read
     assert c.status == "unweighable" and "the next cow's read was due" in c.reason
 
 
+def test_with_the_antenna_at_her_step_on_a_tight_followers_gap_does_not_bound_her_stretch():
+    # Development session 5021, antenna at the step-on: cow 4 (713 kg) never stands alone;
+    # cow 5 (566 kg), read 6.14 s after her, stands alone 45.56-46.76 s, 1.62 of those gaps
+    # after her own read. Read as her front hooves step on, she reaches her hind-on her whole
+    # step-on-to-hind-on time later, which the short gap behind a tight leader does not
+    # bound: expected_read_gap_tight_rel is for an antenna at mid-platform.
+    from services.acquire.simulator import SimParams
+
+    s, out = _sim_crossings(5021, 5, 2, SimParams(antenna_x_m=SimParams().head_offset_m))
+    prev, cow = s.cows[4], s.cows[5]
+    assert not prev.alone_full_s  # the situation
+    gap = cow.tag_read_times_s[0] - prev.tag_read_times_s[0]
+    assert cow.alone_full_s[0][0] - cow.tag_read_times_s[0] > 1.5 * gap
+    _assert_weighed_in_her_alone_stage(s, out, cow)
+
+
 @pytest.mark.parametrize("field, value", [("read_phase_n", 0), ("read_phase_n", 2.5),
                                           ("read_near_step_on", float("nan")),
                                           ("read_step_on_margin_s", -0.1),
