@@ -129,6 +129,14 @@ like the cow:
   "1+1" weighs like one cow, so the plateau runs on into the other cow's stages; when the
   halves of any stretch a crowd would keep inside it differ by more than ``lone_step_ratio``
   times the halves tolerance, "unweighable" (``_step_inside``);
+- nor last too long for her pace: a cow walking alone carries her whole weight for about
+  (platform length - hoof spacing) / speed and her front pair alone for hoof spacing / speed,
+  so their ratio is the scale's and the herd's, not her pace's; two cows that walk over it one
+  behind the other, the second unread, with no transient and no step between them (they weigh
+  alike, and so does "1+1"), make one plateau of both "2"s and their overlap. A lone pass's
+  plateau that lasts more than ``lone_pace_ratio`` times the median of that ratio over the last
+  lone passes, on which she never stood still (``lone_still_rel``), is "unweighable"
+  (``_two_walked``);
 - where the antenna reads is learned (``read_phase``): on each episode leader with a
   reference, her read's place between her step-on (the load comes on) and her hind-on (it
   first weighs like her), a phase that does not depend on her pace. When it is near 0 (the
@@ -363,6 +371,20 @@ class SegmenterParams:
         change no transient marked, as when a cow that followed or led her unread swapped a
         pair of legs for hers. Her own "2" stays within about 1.3 times that (the 99th
         percentile of lone passes, development seeds 1-40, both physics), > 1, or 0 = off.
+    lone_pace_ratio : float
+        A lone pass's plateau (her hind-on to her front-off) is refused when it lasts more
+        than this many times her front pair's stage (the load coming on to her hind-on) over
+        the median of that ratio on the last ``swing_learn_n`` lone passes on which the cow
+        walked, and she never stood still on it: two cows walked over it one behind the
+        other. On development seeds 1-40 a lone cow's ratio stayed within 1.9 times the
+        median of all, two cows' merged plateau 2.5-4.2 times; > 1, or 0 = off. Until three
+        lone passes are learned nothing is refused so.
+    lone_still_rel : float
+        She stood still on a plateau where the filtered load's standard deviation over
+        ``min_alone_s`` falls below this fraction of its mean (a stop makes a plateau long
+        without a second cow). Development seeds 1-40: lone cows that stopped at most 0.17 %
+        / 0.24 % (alt physics: noisier cells), cows that walked at least 0.63 % / 0.65 %;
+        in (0, 1).
     crowd_keep_max_rel : float
         A crowd's stretch bounded on the right by a transient (her front pair leaving) is
         kept longer than ``min_alone_s - 2 * edge_guard_s``, up to this many times that,
@@ -456,6 +478,8 @@ class SegmenterParams:
     swing_scale_min: float = 1.2
     swing_scale_max: float = 2.0
     lone_step_ratio: float = 3.0
+    lone_pace_ratio: float = 3.0
+    lone_still_rel: float = 0.004
     crowd_keep_max_rel: float = 2.0
     mid_read_phase_tol: float = 0.2
     hind_on_phase_tol: float = 0.25
@@ -566,6 +590,12 @@ class SegmenterParams:
         non_negative("lone_step_ratio")
         if 0 < self.lone_step_ratio <= 1:
             raise ValueError(f"lone_step_ratio must be > 1 or 0 (off), got {self.lone_step_ratio!r}")
+        if not (isinstance(self.lone_pace_ratio, (int, float))
+                and (self.lone_pace_ratio == 0 or 1 < self.lone_pace_ratio < math.inf)):
+            raise ValueError(f"lone_pace_ratio must be > 1 and finite, or 0 (off), got "
+                             f"{self.lone_pace_ratio!r}")
+        if not (isinstance(self.lone_still_rel, (int, float)) and 0 < self.lone_still_rel < 1):
+            raise ValueError(f"lone_still_rel must be in (0, 1), got {self.lone_still_rel!r}")
         if not (isinstance(self.mid_read_phase_tol, (int, float))
                 and 0 <= self.mid_read_phase_tol < 0.5):
             raise ValueError(f"mid_read_phase_tol must be in [0, 0.5), got {self.mid_read_phase_tol!r}")
@@ -859,6 +889,7 @@ def check_learned_state(state: object) -> dict[str, object]:
     return {"version": LEARNED_STATE_VERSION,
             "read_phases": numbers("read_phases", 0.0, 1.5, 1),
             "lone_swing": numbers("lone_swing", 0.0, 1.0, 2),
+            "lone_pace": numbers("lone_pace", 0.0, 1000.0, 1),
             "lone_below_kg": {k: float(v) for k, v in below.items()}}
 
 
@@ -875,6 +906,9 @@ _TWO_COWS_MIN = 1.25
 _PAIR_SHARE = (0.3, 0.7)
 #: Another cow of the herd weighs at least this fraction of her and at most its inverse.
 _HERD_SPAN = 0.6
+#: Lone passes' pace ratios learned before a plateau is judged by them (see _two_walked): the
+#: median of three outvotes one that was not a lone cow's.
+_PACE_MIN_N = 3
 
 
 class Segmenter:
@@ -971,6 +1005,9 @@ class Segmenter:
         # per alone stage learned from: (halves' difference, departure from the median)
         self._lone_swing: collections.deque[tuple[float, float]] = collections.deque(
             maxlen=max(1, p.swing_learn_n))
+        # per lone pass on which the cow walked: her plateau's length over her front pair's
+        # stage (see _two_walked)
+        self._lone_pace: collections.deque[float] = collections.deque(maxlen=max(1, p.swing_learn_n))
         self.n_nonfinite = 0
         self.n_bridged = 0
         self.n_gaps = 0
@@ -1904,6 +1941,10 @@ class Segmenter:
                      f"stretch inside it steps by {step:.1f} x the halves tolerance (> "
                      f"lone_step_ratio {self.params.lone_step_ratio:g}): a stage no transient "
                      "marked, not weighed", *d[2:])
+            else:
+                two = self._two_walked(ep, d[0])
+                if two is not None:
+                    d = (None, d[1] + two, *d[2:])
         if weighed_as_ref and d[0] is not None and ep.sec_tag is not None:
             self._lone_below_kg.pop(ep.sec_tag, None)  # weighed as she weighs: no loss to confirm
         chosen, reason, mine, crowded, b_cut, plateau_s, peaks = d
@@ -1922,6 +1963,7 @@ class Segmenter:
             # after her own choice: it judges the next passes
             if not crowded and right_kind == "empty" and not _two_cows(mine, ref):
                 self._learn_swing(ep, chosen)  # a lone pass
+                self._learn_pace(ep, chosen)
             elif crowded and ep.sec_cut == ep.start and right_kind == "tag" and b_cut < b:
                 # an episode leader whose stretch runs from her hind-on to the next cow's
                 # step-on, a rise that was seen: two transients bound her alone stage
@@ -2393,6 +2435,54 @@ class Segmenter:
         sw = self._window_swings(ep, sub)
         return None if sw is None else float(sw[0].max()) / self.plateau_tolerances()[0]
 
+    def _lone_pace_of(self, ep: _Episode, sub: Subsection) -> float | None:
+        """A lone pass's plateau length over her front pair's stage, if she walked on it.
+
+        Her front pair's stage runs from the load coming on (the episode's start) to the
+        plateau's start (her hind-on). ``None`` when the section is not the first of an
+        episode that started on the empty platform, or she stood still on the plateau
+        (``lone_still_rel``).
+        """
+        if ep.sec_start != ep.start or ep.left != "empty" or sub.start <= ep.start:
+            return None
+        if not sub.mean_kg > 0 or self._stillest(sub) < self.params.lone_still_rel * sub.mean_kg:
+            return None
+        return (sub.end - sub.start) / (sub.start - ep.start)
+
+    def _learn_pace(self, ep: _Episode, chosen: Subsection) -> None:
+        """Learn a lone pass's pace ratio (see :meth:`_two_walked`)."""
+        if self.params.swing_learn_n <= 0:
+            return
+        pace = self._lone_pace_of(ep, chosen)
+        if pace is not None:
+            self._lone_pace.append(float(pace))
+
+    def _two_walked(self, ep: _Episode, sub: Subsection) -> str | None:
+        """Why a lone pass's plateau holds two cows that walked over it, or ``None``.
+
+        A cow walking alone carries her whole weight for about (platform length - hoof
+        spacing) / speed, her front pair alone for hoof spacing / speed: the ratio of the two
+        is the scale's and the herd's, not hers. Two cows walking one behind the other (the
+        second unread), whose "2"s and overlap no transient or step parted, make a plateau
+        of about (2 x platform length - hoof spacing) / speed: (2x - 1) / (x - 1) times a
+        lone cow's on a platform x hoof spacings long (3.3 on the simulator's 2.3 m with 1.3
+        m, 2.8 on one of 3 m). Refused when the plateau lasts more than ``lone_pace_ratio``
+        times the median ratio of the last lone passes (fewer than ``_PACE_MIN_N`` learned:
+        not judged), and she never stood still on it (a stop, not a second cow, makes a lone
+        cow's plateau long).
+        """
+        p = self.params
+        if p.lone_pace_ratio <= 0 or len(self._lone_pace) < _PACE_MIN_N:
+            return None
+        pace = self._lone_pace_of(ep, sub)
+        usual = float(np.median(np.array(self._lone_pace)))
+        if pace is None or pace <= p.lone_pace_ratio * usual:
+            return None
+        return (f"; but it lasts {pace:.2f} x her front pair's stage, more than "
+                f"{p.lone_pace_ratio:g} x the {usual:.2f} of the last lone passes, and she never "
+                "stood still on it: two cows walked over it one behind the other (the next "
+                "one's read missed?), not weighed")
+
     def _steps_inside(self, ep: _Episode, sub: Subsection) -> float | None:
         """:meth:`_step_inside` when it exceeds ``lone_step_ratio``: a stage no transient marked.
 
@@ -2421,12 +2511,14 @@ class Segmenter:
         """What was learned, to carry over a restart (JSON-ready; see :meth:`restore_learned`).
 
         The antenna's read phases (:meth:`read_phase`), the alone stages' swings
-        (:meth:`plateau_tolerances`) and the cows whose last lone pass weighed far below
+        (:meth:`plateau_tolerances`), the lone passes' pace ratios (``_two_walked``; a
+        state saved before them restores none) and the cows whose last lone pass weighed far below
         their reference (see ``_unmatched_lone``): without them a restarted segmenter weighs
         as on a new scale until it has seen enough cows again.
         """
         return {"version": LEARNED_STATE_VERSION, "read_phases": list(self._phases),
                 "lone_swing": [list(x) for x in self._lone_swing],
+                "lone_pace": list(self._lone_pace),
                 "lone_below_kg": dict(self._lone_below_kg)}
 
     def restore_learned(self, state: object) -> None:
@@ -2440,6 +2532,9 @@ class Segmenter:
         self._lone_swing.clear()
         if self.params.swing_learn_n > 0:
             self._lone_swing.extend(tuple(x) for x in got["lone_swing"])  # type: ignore[union-attr]
+        self._lone_pace.clear()
+        if self.params.swing_learn_n > 0:
+            self._lone_pace.extend(got["lone_pace"])  # type: ignore[arg-type]
         self._lone_below_kg = dict(got["lone_below_kg"])  # type: ignore[arg-type]
 
     def read_phase(self) -> float | None:

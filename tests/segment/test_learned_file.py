@@ -10,7 +10,7 @@ from services.segment.stream import read_learned_file, write_learned_file
 from shared.config import BusSettings, SegmentSettings, Settings, StoreSettings
 
 STATE = {"version": 1, "read_phases": [0.46, 0.5], "lone_swing": [[0.03, 0.06]],
-         "lone_below_kg": {"982000001088420": 540.0}}
+         "lone_pace": [0.45, 0.6], "lone_below_kg": {"982000001088420": 540.0}}
 
 
 class _Health:
