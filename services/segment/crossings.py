@@ -132,7 +132,7 @@ like the cow:
 - nor last too long for her pace: a cow walking alone carries her whole weight for about
   (platform length - hoof spacing) / speed and her front pair alone for hoof spacing / speed,
   so their ratio is the scale's and the herd's, not her pace's; two cows that walk over it one
-  behind the other, the second unread, with no transient and no step between them (they weigh
+  behind the other, one of them unread, with no transient and no step between them (they weigh
   alike, and so does "1+1"), make one plateau of both "2"s and their overlap. A lone pass's
   plateau that lasts more than ``lone_pace_ratio`` times the median of that ratio over the last
   lone passes, on which she never stood still (``lone_still_rel``), is "unweighable"
@@ -377,7 +377,7 @@ class SegmenterParams:
         the median of that ratio on the last ``swing_learn_n`` lone passes on which the cow
         walked, and she never stood still on it: two cows walked over it one behind the
         other. On development seeds 1-40 a lone cow's ratio stayed within 1.9 times the
-        median of all, two cows' merged plateau 2.5-4.2 times; > 1, or 0 = off. Until three
+        median of all, two cows' merged plateau 2.5-4.2 times; > 1, or 0 = off. Until two
         lone passes are learned nothing is refused so.
     lone_still_rel : float
         She stood still on a plateau where the filtered load's standard deviation over
@@ -906,9 +906,10 @@ _TWO_COWS_MIN = 1.25
 _PAIR_SHARE = (0.3, 0.7)
 #: Another cow of the herd weighs at least this fraction of her and at most its inverse.
 _HERD_SPAN = 0.6
-#: Lone passes' pace ratios learned before a plateau is judged by them (see _two_walked): the
-#: median of three outvotes one that was not a lone cow's.
-_PACE_MIN_N = 3
+#: Lone passes' pace ratios learned before a plateau is judged by them (see _two_walked): with
+#: one, a pass learned as a lone cow's that was not (a merged section's, 0.13) set the bar; the
+#: median of two halves its pull.
+_PACE_MIN_N = 2
 
 
 class Segmenter:
@@ -2462,8 +2463,8 @@ class Segmenter:
 
         A cow walking alone carries her whole weight for about (platform length - hoof
         spacing) / speed, her front pair alone for hoof spacing / speed: the ratio of the two
-        is the scale's and the herd's, not hers. Two cows walking one behind the other (the
-        second unread), whose "2"s and overlap no transient or step parted, make a plateau
+        is the scale's and the herd's, not hers. Two cows walking one behind the other (one
+        unread), whose "2"s and overlap no transient or step parted, make a plateau
         of about (2 x platform length - hoof spacing) / speed: (2x - 1) / (x - 1) times a
         lone cow's on a platform x hoof spacings long (3.3 on the simulator's 2.3 m with 1.3
         m, 2.8 on one of 3 m). Refused when the plateau lasts more than ``lone_pace_ratio``
@@ -2480,8 +2481,8 @@ class Segmenter:
             return None
         return (f"; but it lasts {pace:.2f} x her front pair's stage, more than "
                 f"{p.lone_pace_ratio:g} x the {usual:.2f} of the last lone passes, and she never "
-                "stood still on it: two cows walked over it one behind the other (the next "
-                "one's read missed?), not weighed")
+                "stood still on it: two cows walked over it one behind the other, one "
+                "of them unread, not weighed")
 
     def _steps_inside(self, ep: _Episode, sub: Subsection) -> float | None:
         """:meth:`_step_inside` when it exceeds ``lone_step_ratio``: a stage no transient marked.

@@ -46,9 +46,11 @@ def test_two_cows_walking_over_one_plateau_are_not_weighed_as_the_read_one():
     assert follower.t_on_s < lead.t_off_s and max(b - a for a, b in lead.alone_full_s) > 2
     (c,) = [x for x in out if x.tag == lead.tag]
     assert c.status == "unweighable" and "two cows walked over it" in c.reason, c.reason
-    # cold (nothing learned yet: she is the session's first cow), or with the check off,
-    # the plateau went on her tag, taken mostly from the unread cow's alone stage
-    for before, kw in ((None, {}), (state, {"lone_pace_ratio": 0.0})):
+    # cold (nothing learned yet: she is the session's first cow), with one lone pass
+    # learned, or with the check off, the plateau went on her tag, taken mostly from the
+    # unread cow's alone stage
+    one = {**state, "lone_pace": state["lone_pace"][:1]}  # one pass learned: not yet judged
+    for before, kw in ((None, {}), (one, {}), (state, {"lone_pace_ratio": 0.0})):
         _, got, _ = _segment(26081, before, **kw)
         (w,) = [x for x in got if x.tag == lead.tag]
         assert w.status in ("ok", "long")
