@@ -2512,8 +2512,8 @@ class Segmenter:
         """What was learned, to carry over a restart (JSON-ready; see :meth:`restore_learned`).
 
         The antenna's read phases (:meth:`read_phase`), the alone stages' swings
-        (:meth:`plateau_tolerances`), the lone passes' pace ratios (``_two_walked``; a
-        state saved before them restores none) and the cows whose last lone pass weighed far below
+        (:meth:`plateau_tolerances`), the lone passes' pace ratios (``_two_walked``; a state
+        saved before them restores none) and the cows whose last lone pass weighed far below
         their reference (see ``_unmatched_lone``): without them a restarted segmenter weighs
         as on a new scale until it has seen enough cows again.
         """
@@ -2531,10 +2531,9 @@ class Segmenter:
         self._phases.clear()
         self._phases.extend(got["read_phases"])  # type: ignore[arg-type]
         self._lone_swing.clear()
-        if self.params.swing_learn_n > 0:
-            self._lone_swing.extend(tuple(x) for x in got["lone_swing"])  # type: ignore[union-attr]
         self._lone_pace.clear()
         if self.params.swing_learn_n > 0:
+            self._lone_swing.extend(tuple(x) for x in got["lone_swing"])  # type: ignore[union-attr]
             self._lone_pace.extend(got["lone_pace"])  # type: ignore[arg-type]
         self._lone_below_kg = dict(got["lone_below_kg"])  # type: ignore[arg-type]
 

@@ -2,8 +2,8 @@
 
 A cow walking alone carries her whole weight for about (platform - hoof spacing) / speed and
 her front pair alone for hoof spacing / speed, so the ratio of the two is the scale's and the
-herd's; two cows walking one behind the other, the second unread, whose "2"s and overlap no
-transient parted, make one plateau about three times as long. Development sessions (seeds <
+herd's; two cows walking one behind the other, one of them unread, whose "2"s and overlap
+no transient parted, make one plateau about three times as long. Development sessions (seeds <
 1000); each test checks the truth before the crossings.
 """
 
