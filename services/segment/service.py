@@ -158,7 +158,7 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
     tags_fed: set[tuple[int, str]] = set()
     tags_order: deque[tuple[int, str]] = deque()
     recovering = False  # feeding what a cache held: traces were published before, or are stale
-    fetched = False  # a cache fetch brought something
+    fetched = False  # a cache fetch brought samples
 
     def on_error(key: str, exc: Exception) -> None:
         health.count("rejected_payload")
@@ -287,7 +287,9 @@ def main(session, settings: Settings, stop: threading.Event) -> int:
         tags = bus.fetch_cached(session, tags_key, m.TagRead, stop, on_error)
         if not batches and not tags:
             return
-        fetched = True
+        # what a later fetch is for (handle) is the samples: one that reached only the tag
+        # cache (the sample cache's route not known yet) is not done; tags come again deduped
+        fetched = bool(batches)
         # A tag read before the samples of its time, as the live stream brings them; the core
         # takes any order within its tag lateness, so this is the order of a recording.
         events = sorted([*((x.sample_t_ns[0] if x.sample_t_ns else x.t_ns, 1, x.first_index, x)
