@@ -73,8 +73,7 @@ def test_a_cow_that_stopped_is_not_taken_for_two():
 
 
 def test_the_lone_paces_are_carried_in_the_learned_state():
-    s, _ = _sim_crossings(38080, 38, 8)
-    seg = Segmenter(SegmenterParams(rate_hz=s.rate_hz), lambda tag: None)
+    seg = Segmenter(SegmenterParams(), lambda tag: None)
     state = {"version": seg.learned_state()["version"], "read_phases": [], "lone_swing": [],
              "lone_below_kg": {}, "lone_pace": [0.5, 0.6, 0.7]}
     seg.restore_learned(state)
