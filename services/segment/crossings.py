@@ -420,6 +420,11 @@ class SegmenterParams:
         inside the core of a subsection weighing within ``weight_tol_rel`` of her reference
         and the load on it stays within this many times the flatness tolerance
         (``plateau_tolerances``) of its median, > 0 (see :meth:`Segmenter._last_between_reads`).
+    between_reads_swing_sigma_rel : float
+        After every other look refused a crowded pass, that stretch is also taken when its
+        load leaves the tolerance only by gait swings (``swing_smooth_s``,
+        ``swing_smooth_gain``) and its whole-cycle weight is uncertain by at most this
+        fraction of it, in [0, 1); 0 = off (see :meth:`Segmenter._last_between_reads`).
     crowd_tol_rel : float
         When another cow shared the platform, the published interval must weigh within this
         fraction of her reference weight (a tighter bar than ``weight_tol_rel``, which picks
@@ -485,6 +490,7 @@ class SegmenterParams:
     hind_on_phase_tol: float = 0.25
     hind_on_read_ratio: float = 1.5
     between_reads_flat_ratio: float = 1.5
+    between_reads_swing_sigma_rel: float = 0.01
     swing_smooth_s: float = 0.25
     swing_smooth_gain: float = 2.0
     level_cut: bool = True
@@ -522,6 +528,10 @@ class SegmenterParams:
                 and 1 <= self.swing_scale_min <= self.swing_scale_max < math.inf):
             raise ValueError("swing_scale_min and swing_scale_max must satisfy 1 <= min <= max "
                              f"(finite), got {self.swing_scale_min!r} and {self.swing_scale_max!r}")
+        if not (isinstance(self.between_reads_swing_sigma_rel, (int, float))
+                and 0 <= self.between_reads_swing_sigma_rel < 1):
+            raise ValueError("between_reads_swing_sigma_rel must be in [0, 1), got "
+                             f"{self.between_reads_swing_sigma_rel!r}")
         if not isinstance(self.weigh_unread, bool):
             raise ValueError(f"weigh_unread must be True or False, got {self.weigh_unread!r}")
         if not (isinstance(self.read_near_step_on, (int, float))
@@ -1924,6 +1934,10 @@ class Segmenter:
                     and self._clear_of_follower(ep, d5[0], first_mine, ref, read_at, right_kind)):
                 d = (d5[0], f"{d[1]}; cut where the slow mean shifts by "
                      f"{self.params.plateau_tol_rel:.0%} too: {d5[1]}", *d5[2:])
+        if (d[0] is None and ref is not None and d[3] and right_kind == "tag"
+                and self.params.between_reads_swing_sigma_rel > 0):
+            # the very last look: the stretch between the reads, swinging with her gait
+            d = self._last_between_reads(ep, b, ref, read_at, d, True) or d
         weighed_as_ref = d[0] is not None
         if (d[0] is None and ref is not None and not d[3]
                 and d[1].startswith("no subsection")):
@@ -2068,7 +2082,7 @@ class Segmenter:
         return replace(chosen, core_start=s0, core_end=s0 + keep)
 
     def _last_between_reads(self, ep: _Episode, b: int, ref: float, read_at: int | None,
-                            d: tuple) -> tuple | None:
+                            d: tuple, swings: bool = False) -> tuple | None:
         """A refused crowded pass weighed between her read and the next cow's; ``None``: refused.
 
         The last look at a crowded section that ends at the next cow's read (``b``) and that
@@ -2082,6 +2096,14 @@ class Segmenter:
         last checks of ``_verify`` as a crowd's stretch whose ends no transient marks. Never
         when two plateaus that weigh like her are separated by two cows' legs: the section
         then holds two cows (a read was missed), and the middle of it may be the unread one.
+        With ``swings`` (the very last look, after every other one refused her) a stretch
+        that leaves that tolerance only by gait swings (:meth:`_swings_only`) is taken too: a
+        lively cow alone swings by 6-13 % within a stride, and at a tight walk no transient,
+        swing change or slow-mean shift marked her "2". With no flat load to show one stage,
+        its load must repeat with one gait: its whole-cycle weight (``cycles``) uncertain by
+        at most ``between_reads_swing_sigma_rel`` of it, half the crowd's bar in ``weigh``
+        (on development seeds 1-40, of 45 such stretches the only one more than 1 % off, a
+        cow alone 0.91 s weighed 1.3 % heavy, had 1.04 %; the others at most 0.89 %).
         Returns the decision as ``_decide`` does.
         """
         p = self.params
@@ -2095,16 +2117,41 @@ class Segmenter:
             if mid is None:
                 continue
             mid = self._recore(ep, mid)
+            swung = ""
             if not self._flat(ep, mid, p.between_reads_flat_ratio):
-                continue
+                swung = self._swung_between(ep, mid) if swings else None
+                if swung is None:
+                    continue
             reason = (d[1] + "; last look: the min_alone_s-long stretch centred between her read "
-                      "and the next cow's lies in a stage that weighs like her")
+                      "and the next cow's lies in a stage that weighs like her" + swung)
             chosen, reason = self._verify(ep, mid, ep.sec_start, b, "tag", ref, reason,
                                           shared=True)
             if chosen is not None:
                 plateau_s = (chosen.core_end - chosen.core_start) / p.rate_hz
                 return (chosen, reason, *d[2:5], plateau_s, d[6])
         return None
+
+    def _swung_between(self, ep: _Episode, mid: Subsection) -> str | None:
+        """The reason's clause when the stretch between the reads, not flat, is still her "2".
+
+        Its load leaves the flatness tolerance only by gait swings (:meth:`_swings_only`) and
+        repeats with one gait: whole cycles uncertain by at most
+        ``between_reads_swing_sigma_rel`` (see :meth:`_last_between_reads`). ``None``: not.
+        """
+        if not self._swings_only(ep, mid):
+            return None
+        x = np.array(self._raw[mid.core_start - self._base : mid.core_end - self._base],
+                     dtype=np.float64) - ep.zero_kg
+        est = estimate_cycles(x, self.params.rate_hz)
+        limit = self.params.between_reads_swing_sigma_rel
+        if est.weight_kg is None or est.uncertainty_kg is None or not est.weight_kg > 0:
+            return None
+        rel = est.uncertainty_kg / est.weight_kg
+        if rel > limit:
+            return None
+        return ("; its load leaves the flatness tolerance by gait swings only, and repeats "
+                f"with one gait (whole cycles {est.weight_kg:.0f} +- {est.uncertainty_kg:.1f} kg, "
+                f"{rel:.2%} <= {limit:.0%})")
 
     def _halves(self, ep: _Episode, s: int, e: int) -> tuple[float, float] | None:
         """Mean filtered load of the two halves of ``[s, e)``, kg; ``None`` if one is empty."""
