@@ -149,7 +149,9 @@ like the cow:
   next cow's: the crowd's ``min_alone_s`` there is kept. A crowded pass every other rule
   refused gets the same stretch as a last look when it lies inside a plateau that weighs like
   her and stays within ``between_reads_flat_ratio`` times the flatness tolerance of its median
-  (no rule above saw her "2", so the load itself must show one stage there). At any phase,
+  (no rule above saw her "2", so the load itself must show one stage there); after every other
+  look, also when it leaves that tolerance only by gait swings and its whole cycles agree
+  within ``between_reads_swing_sigma_rel``. At any phase,
   a rise after a crowded cow's read is her own hind-on, not the next cow's step-on, when her
   step-on was seen and her read lies at the learned phase between the two
   (``hind_on_phase_tol``), and the next cow would otherwise have taken much longer from her
