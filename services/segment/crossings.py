@@ -150,8 +150,8 @@ like the cow:
   refused gets the same stretch as a last look when it lies inside a plateau that weighs like
   her and stays within ``between_reads_flat_ratio`` times the flatness tolerance of its median
   (no rule above saw her "2", so the load itself must show one stage there); after every other
-  look, also when it leaves that tolerance but its whole gait cycles agree within
-  ``between_reads_swing_sigma_rel``. At any phase,
+  look, also when it leaves that tolerance only by gait swings and its whole cycles agree
+  within ``between_reads_swing_sigma_rel``. At any phase,
   a rise after a crowded cow's read is her own hind-on, not the next cow's step-on, when her
   step-on was seen and her read lies at the learned phase between the two
   (``hind_on_phase_tol``), and the next cow would otherwise have taken much longer from her
@@ -424,9 +424,9 @@ class SegmenterParams:
         (``plateau_tolerances``) of its median, > 0 (see :meth:`Segmenter._last_between_reads`).
     between_reads_swing_sigma_rel : float
         After every other look refused a crowded pass, that stretch is also taken when its
-        load leaves the tolerance but repeats with one gait: its whole-cycle weight uncertain
-        by at most this fraction of it, in [0, 1); 0 = off (see
-        :meth:`Segmenter._last_between_reads`).
+        load leaves the tolerance only by gait swings (``swing_smooth_s``,
+        ``swing_smooth_gain``) and its whole-cycle weight is uncertain by at most this
+        fraction of it, in [0, 1); 0 = off (see :meth:`Segmenter._last_between_reads`).
     crowd_tol_rel : float
         When another cow shared the platform, the published interval must weigh within this
         fraction of her reference weight (a tighter bar than ``weight_tol_rel``, which picks
@@ -2099,9 +2099,13 @@ class Segmenter:
         when two plateaus that weigh like her are separated by two cows' legs: the section
         then holds two cows (a read was missed), and the middle of it may be the unread one.
         With ``swings`` (the very last look, after every other one refused her) a stretch
-        that leaves that tolerance is taken too when its load repeats with one gait (see
-        :meth:`_swung_between`): a lively cow alone swings by 6-13 % within a stride, and at
-        a tight walk no transient, swing change or slow-mean shift marked her "2".
+        that leaves that tolerance only by gait swings (:meth:`_swings_only`) is taken too: a
+        lively cow alone swings by 6-13 % within a stride, and at a tight walk no transient,
+        swing change or slow-mean shift marked her "2". With no flat load to show one stage,
+        its load must repeat with one gait: its whole-cycle weight (``cycles``) uncertain by
+        at most ``between_reads_swing_sigma_rel`` of it, half the crowd's bar in ``weigh``
+        (on development seeds 1-40, of 45 such stretches the only one more than 1 % off, a
+        cow alone 0.91 s weighed 1.3 % heavy, had 1.04 %; the others at most 0.89 %).
         Returns the decision as ``_decide`` does.
         """
         p = self.params
@@ -2132,17 +2136,12 @@ class Segmenter:
     def _swung_between(self, ep: _Episode, mid: Subsection) -> str | None:
         """The reason's clause when the stretch between the reads, not flat, is still her "2".
 
-        With no flat load to show one stage, the load must repeat with one gait, as one cow
-        alone on four legs does: its whole-cycle weight (``cycles``, or its harmonic fit when
-        the stretch holds no whole stride) uncertain by at most
-        ``between_reads_swing_sigma_rel`` of it, half the crowd's bar in ``weigh``; a pair of
-        legs stepping on or off inside it, or a neighbour's gait, leaves a residue that does
-        not repeat. On development seeds 1-40 (both physics) the stretches this took were
-        all within 0.5 % of the cow; the one more than 1 % off (2000/3, alone 0.91 s, 1.3 %
-        heavy) had 1.04 %. The 0.25 s moving mean of :meth:`_swings_only` is not asked: it
-        does not average out the stride of a cow at 0.5-0.7 m/s (1.2-1.4 s), and it refused 9
-        weighable passes there that this weighs within 0.3 %. ``None``: not her "2".
+        Its load leaves the flatness tolerance only by gait swings (:meth:`_swings_only`) and
+        repeats with one gait: whole cycles uncertain by at most
+        ``between_reads_swing_sigma_rel`` (see :meth:`_last_between_reads`). ``None``: not.
         """
+        if not self._swings_only(ep, mid):
+            return None
         x = np.array(self._raw[mid.core_start - self._base : mid.core_end - self._base],
                      dtype=np.float64) - ep.zero_kg
         est = estimate_cycles(x, self.params.rate_hz)
@@ -2152,9 +2151,9 @@ class Segmenter:
         rel = est.uncertainty_kg / est.weight_kg
         if rel > limit:
             return None
-        return ("; its load leaves the flatness tolerance but repeats with one gait (whole "
-                f"cycles {est.weight_kg:.0f} +- {est.uncertainty_kg:.1f} kg, {rel:.2%} <= "
-                f"{limit:.0%})")
+        return ("; its load leaves the flatness tolerance by gait swings only, and repeats "
+                f"with one gait (whole cycles {est.weight_kg:.0f} +- {est.uncertainty_kg:.1f} kg, "
+                f"{rel:.2%} <= {limit:.0%})")
 
     def _halves(self, ep: _Episode, s: int, e: int) -> tuple[float, float] | None:
         """Mean filtered load of the two halves of ``[s, e)``, kg; ``None`` if one is empty."""

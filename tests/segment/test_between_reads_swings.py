@@ -1,12 +1,12 @@
-"""The very last look at a refused crowded pass takes the stretch between the reads when it repeats with her gait.
+"""The very last look at a refused crowded pass takes the stretch between the reads when it swings with her gait.
 
 At a tight walk no transient, swing change or slow-mean shift marks her "2", and the stretch
 centred between her read and the next cow's (the antenna reads at about half her
 step-on-to-hind-on time) is her alone stage; a lively cow's load there leaves the flatness
-tolerance within every stride, so the flat test refused it. With no flat load to show one
-stage, it must repeat with one gait (whole cycles uncertain by at most
-``between_reads_swing_sigma_rel``, 1 %): a pair of legs stepping on or off inside it leaves a
-residue that does not. The
+tolerance within every stride, so the flat test refused it. Averaged over
+``swing_smooth_s`` it stays within (``_swings_only``): gait swings, not a pair of legs; and
+with no flat load to show one stage, it must repeat with one gait (whole cycles uncertain by
+at most ``between_reads_swing_sigma_rel``, 1 %). The
 sessions are development sessions of the ``walkweigh evaluate`` layout (seed < 1000),
 segmented with the true weights as references; each test checks the truth first, so a
 simulator change shows as a broken premise.
@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import pytest
 
-from services.segment.crossings import Segmenter, SegmenterParams
+from services.segment.crossings import SegmenterParams
 from tests.segment.test_crossings import _sim_crossings
 from tests.segment.test_unread import _in_alone
 
@@ -29,24 +29,10 @@ def test_a_stretch_between_the_reads_that_swings_with_her_gait_is_weighed(sid, i
     c = next(c for c in out if c.tag == cow.tag)
     assert c.status == "ok" and _in_alone(c, s, cow), c.reason
     assert abs(c.samples_kg.mean() / cow.weight_kg - 1) < 0.01
-    assert "last look" in c.reason and "repeats with one gait" in c.reason
+    assert "last look" in c.reason and "by gait swings only" in c.reason
     _, off = _sim_crossings(sid, sid // 1000, (sid % 1000) // 10, between_reads_swing_sigma_rel=0)
     c = next(c for c in off if c.tag == cow.tag)
     assert c.status == "unweighable", c.reason
-
-
-def test_the_last_look_does_not_ask_the_moving_mean_of_the_swing_test(monkeypatch):
-    # development session 35081: cow 1 (0.60 m/s, a stride of about 1.3 s) stood alone 1.84 s in
-    # a tight crowd; the 0.25 s moving mean of _swings_only leaves the tolerance there (the
-    # stride is not averaged out), the whole cycles agree: weighed with that test refusing all
-    s, out = _sim_crossings(35081, 35, 8)
-    cow = s.cows[1]
-    assert cow.tag_read_times_s and max(b - a for a, b in cow.alone_full_s) >= 1.0
-    monkeypatch.setattr(Segmenter, "_swings_only", lambda self, ep, sub: False)
-    _, out = _sim_crossings(35081, 35, 8)
-    c = next(c for c in out if c.tag == cow.tag)
-    assert c.status == "ok" and _in_alone(c, s, cow) and "repeats with one gait" in c.reason, c.reason
-    assert abs(c.samples_kg.mean() / cow.weight_kg - 1) < 0.01
 
 
 def test_the_swinging_last_look_changes_no_crossing_another_look_weighed():
@@ -59,7 +45,7 @@ def test_the_swinging_last_look_changes_no_crossing_another_look_weighed():
 
 def test_a_swinging_stretch_between_the_reads_that_does_not_repeat_with_one_gait_is_refused():
     # development session 2000: cow 3 (800 kg, 0.59 m/s) stood alone 0.91 s; the stretch
-    # between the reads reaches past her alone stage: whole cycles
+    # between the reads swings with her gait but reaches past her alone stage: whole cycles
     # give 810 +- 8.4 kg (1.04 %), 1.3 % heavy, over the 1 % bar
     s, out = _sim_crossings(2000, 2, 0)
     cow = s.cows[3]
@@ -68,7 +54,7 @@ def test_a_swinging_stretch_between_the_reads_that_does_not_repeat_with_one_gait
     assert c.status == "unweighable", c.reason
     _, loose = _sim_crossings(2000, 2, 0, between_reads_swing_sigma_rel=0.5)
     c = next(c for c in loose if c.tag == cow.tag)
-    assert c.status == "ok" and "repeats with one gait" in c.reason, c.reason
+    assert c.status == "ok" and "by gait swings only" in c.reason, c.reason
     assert not _in_alone(c, s, cow) and c.samples_kg.mean() > 1.01 * cow.weight_kg
 
 

@@ -32,10 +32,8 @@ def test_a_stretch_that_leaves_the_tolerance_only_by_gait_swings_is_weighed(sid,
     assert c.status == "ok" and _in_alone(c, s, cow), c.reason
     assert abs(c.samples_kg.mean() / cow.weight_kg - 1) < 0.01
     assert "by gait swings only" in c.reason
-    # without the averaging the same stretch is refused: its load leaves the tolerance (and
-    # the very last look, whole cycles between the reads, is off too: it can weigh her there)
-    _, off = _sim_crossings(sid, sid // 1000, (sid % 1000) // 10, swing_smooth_s=0.0,
-                            between_reads_swing_sigma_rel=0)
+    # without the averaging the same stretch is refused: its load leaves the tolerance
+    _, off = _sim_crossings(sid, sid // 1000, (sid % 1000) // 10, swing_smooth_s=0.0)
     c = _hers(off, cow)
     assert c.status == "unweighable" and "not one stage" in c.reason, c.reason
 
@@ -45,8 +43,7 @@ def test_a_stretch_that_leaves_the_tolerance_only_by_gait_swings_is_weighed(sid,
 def test_the_unmerged_pieces_stretch_that_swings_only_by_gait_is_weighed(sid, i, physics):
     # The merged subsections do not weigh like her; the unmerged piece that does lies in her
     # alone stage but leaves the tolerance by her gait swings. The swing cut finds no stretch
-    # that is flat either: without the averaging (and the very last look, whole cycles between
-    # the reads, which can weigh her there) she is not weighed at all.
+    # that is flat either: without the averaging she is not weighed at all.
     params = SimParams(**PHYSICS[physics])
     s, out = _sim_crossings(sid, sid // 1000, (sid % 1000) // 10, params=params)
     cow = s.cows[i]
@@ -56,7 +53,7 @@ def test_the_unmerged_pieces_stretch_that_swings_only_by_gait_is_weighed(sid, i,
     assert abs(c.samples_kg.mean() / cow.weight_kg - 1) < 0.01
     assert c.reason.startswith("unmerged: ") and "by gait swings only" in c.reason, c.reason
     _, off = _sim_crossings(sid, sid // 1000, (sid % 1000) // 10, params=params,
-                            swing_smooth_s=0.0, between_reads_swing_sigma_rel=0)
+                            swing_smooth_s=0.0)
     c = _hers(off, cow)
     assert c.status == "unweighable", c.reason
 
