@@ -18,21 +18,15 @@ import pytest
 
 from services.segment.crossings import SegmenterParams
 from tests.segment.test_crossings import _sim_crossings
+from tests.segment.test_level_cut import assert_weighed_by_the_rule
 from tests.segment.test_unread import _in_alone
 
 
 @pytest.mark.parametrize("sid, i", [(6011, 3), (38040, 1)])
 def test_a_stretch_between_the_reads_that_swings_with_her_gait_is_weighed(sid, i):
-    s, out = _sim_crossings(sid, sid // 1000, (sid % 1000) // 10)
-    cow = s.cows[i]
-    assert cow.tag_read_times_s and max(b - a for a, b in cow.alone_full_s) >= 1.0  # weighable
-    c = next(c for c in out if c.tag == cow.tag)
-    assert c.status == "ok" and _in_alone(c, s, cow), c.reason
-    assert abs(c.samples_kg.mean() / cow.weight_kg - 1) < 0.01
-    assert "last look" in c.reason and "by gait swings only" in c.reason
-    _, off = _sim_crossings(sid, sid // 1000, (sid % 1000) // 10, between_reads_swing_sigma_rel=0)
-    c = next(c for c in off if c.tag == cow.tag)
-    assert c.status == "unweighable", c.reason
+    assert_weighed_by_the_rule(sid, i, "lies in a stage that weighs like her; its load leaves the "
+                               "flatness tolerance by gait swings only",
+                               between_reads_swing_sigma_rel=0)
 
 
 def test_the_swinging_last_look_changes_no_crossing_another_look_weighed():
