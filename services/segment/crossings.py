@@ -194,6 +194,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from services.estimate._base import WeightEstimate
 from services.estimate.periodic import NO_PERIOD, ONE_PERIOD, estimate_cycles
 from services.segment.detector import (
     MeanShiftDetector,
@@ -2142,9 +2143,7 @@ class Segmenter:
         """
         if not self._swings_only(ep, mid):
             return None
-        x = np.array(self._raw[mid.core_start - self._base : mid.core_end - self._base],
-                     dtype=np.float64) - ep.zero_kg
-        est = estimate_cycles(x, self.params.rate_hz)
+        est = self._whole_cycles(ep, mid.core_start, mid.core_end)
         limit = self.params.between_reads_swing_sigma_rel
         if est.weight_kg is None or est.uncertainty_kg is None or not est.weight_kg > 0:
             return None
@@ -2740,6 +2739,11 @@ class Segmenter:
                           "cow on the platform: not weighed")
         return chosen, reason
 
+    def _whole_cycles(self, ep: _Episode, s: int, e: int) -> WeightEstimate:
+        """The whole-cycle estimate (``cycles``) of the raw load on ``[s, e)``, zero removed."""
+        x = np.array(self._raw[s - self._base : e - self._base], dtype=np.float64) - ep.zero_kg
+        return estimate_cycles(x, self.params.rate_hz)
+
     def _repeats(self, ep: _Episode, s: int, e: int) -> tuple[bool, str]:
         """Whether ``[s, e)`` repeats with one gait as closely as one cow alone does, and why.
 
@@ -2752,8 +2756,7 @@ class Segmenter:
         plain mean, and the reason names that instead of whole cycles (on the development
         seeds no such stretch was close enough to pass).
         """
-        x = np.array(self._raw[s - self._base : e - self._base], dtype=np.float64) - ep.zero_kg
-        est = estimate_cycles(x, self.params.rate_hz)
+        est = self._whole_cycles(ep, s, e)
         limit = self.params.unseen_step_on_max_sigma_rel
         text = "; it ends within her own step-on-to-read time of the next cow's read"
         if est.weight_kg is None or est.uncertainty_kg is None:
